@@ -1,0 +1,18 @@
+# jointmap: rock-slope discontinuity mapping. Entry point: includes the rules, validates the
+# config (rules/common.smk) and defines `all`. Run: snakemake --cores 2 [--config sites=... results=...]
+from snakemake.utils import min_version
+
+min_version("9.0")
+
+
+configfile: os.path.join(workflow.basedir, "config", "config.yaml")
+
+
+include: "rules/common.smk"
+include: "rules/ingest.smk"
+
+
+rule all:
+    default_target: True
+    input:
+        get_final_output(),

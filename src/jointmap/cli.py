@@ -1,0 +1,227 @@
+"""`jointmap <stage> ...`: run any stage on plain files, outside Snakemake.
+
+Every subcommand calls the same library function as the Snakemake rule of that stage. Errors
+from bad input or config are printed as one line (``jointmap: error: ...``), exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from jointmap import __version__
+from jointmap.errors import ConfigError, JointmapError
+
+logger = logging.getLogger("jointmap.cli")
+
+#: Scenario, size and seed of the demo site (small enough for a laptop in a minute or two).
+DEMO_SCENARIO = "limestone_blocky"
+DEMO_POINTS = 300_000
+DEMO_SEED = 1
+
+
+def _cmd_ingest(args: argparse.Namespace) -> int:
+    from jointmap.ingest import ingest_cloud
+
+    cfg = {"outlier_k": args.outlier_k, "outlier_std_ratio": args.outlier_std_ratio}
+    stats = ingest_cloud(
+        args.cloud,
+        args.out_cloud,
+        args.out_stats,
+        outlier_k=args.outlier_k,
+        outlier_std_ratio=args.outlier_std_ratio,
+        config=cfg,
+        threads=args.threads,
+    )
+    print(json.dumps(_jsonable(stats), indent=2))
+    return 0
+
+
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from jointmap.synth import generate_site
+
+    info = generate_site(args.scenario, n_points=args.points, seed=args.seed, out_dir=args.out)
+    print(f"synthetic site written to {info.out_dir} (cloud {info.cloud}, truth {info.truth_dir})")
+    return 0
+
+
+def _cmd_check_config(args: argparse.Namespace) -> int:
+    from jointmap.config import load_config, load_sites
+
+    overrides = {}
+    if args.sites:
+        overrides["sites"] = args.sites
+    cfg = load_config(args.configfile, overrides)
+    sites = load_sites(cfg["sites"])
+    for s in sites:
+        print(f"{s.site}\t{s.mode}\t{s.cloud}")
+    return 0
+
+
+def write_site_table(path: Path, rows: list[dict]) -> None:
+    """Write a site table (TSV) with the DESIGN.md columns."""
+    from jointmap.config import SITE_COLUMNS
+    from jointmap.io import atomic_output
+
+    lines = ["\t".join(SITE_COLUMNS)]
+    for row in rows:
+        lines.append("\t".join(str(row.get(c, "") or "") for c in SITE_COLUMNS))
+    with atomic_output(path) as tmp:
+        Path(tmp).write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _demo_site(workdir: Path, points: int, seed: int) -> dict:
+    """Generate the demo site once (reused when its site.yaml says it matches)."""
+    import yaml
+
+    from jointmap.synth import generate_site
+
+    site_dir = workdir / "data" / f"demo_{DEMO_SCENARIO}"
+    meta = site_dir / "site.yaml"
+    reuse = False
+    if meta.is_file():
+        doc = yaml.safe_load(meta.read_text(encoding="utf-8")) or {}
+        reuse = (
+            doc.get("scenario") == DEMO_SCENARIO
+            and doc.get("n_points") == points
+            and doc.get("seed") == seed
+        )
+    if reuse:
+        doc = yaml.safe_load(meta.read_text(encoding="utf-8"))
+        slope = (doc["slope_dip_direction"], doc["slope_dip"], doc["friction_angle"])
+        logger.info("demo site %s is up to date", site_dir)
+    else:
+        logger.info("generating demo site (%s, %d points, seed %d)", DEMO_SCENARIO, points, seed)
+        info = generate_site(DEMO_SCENARIO, n_points=points, seed=seed, out_dir=site_dir)
+        slope = (info.slope_dip_direction, info.slope_dip, info.friction_angle)
+    return {
+        "site": "demo",
+        "cloud": str((site_dir / "cloud.las").relative_to(workdir)),
+        "truth": str((site_dir / "truth").relative_to(workdir)),
+        "slope_dip_direction": slope[0],
+        "slope_dip": slope[1],
+        "friction_angle": slope[2],
+    }
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from jointmap.config import REPO_ROOT
+
+    workdir = Path(args.workdir).resolve()
+    workdir.mkdir(parents=True, exist_ok=True)
+    row = _demo_site(workdir, args.points, args.seed)
+    write_site_table(workdir / "sites.tsv", [row])
+    snakemake = shutil.which("snakemake", path=str(Path(sys.executable).parent)) or "snakemake"
+    cmd = [
+        snakemake,
+        "--snakefile",
+        str(REPO_ROOT / "Snakefile"),
+        "--directory",
+        str(workdir),
+        "--cores",
+        str(args.cores),
+        "--config",
+        "sites=sites.tsv",
+        "results=results",
+    ]
+    logger.info("running: %s", " ".join(cmd))
+    t0 = time.perf_counter()
+    rc = subprocess.call(cmd)
+    if rc != 0:
+        raise JointmapError(f"demo workflow failed (exit {rc}); logs are in {workdir / 'logs'}")
+    out = workdir / "results" / "demo"
+    print(f"\njointmap demo finished in {time.perf_counter() - t0:.0f} s. Outputs:")
+    for p in sorted(out.rglob("*")):
+        if p.is_file():
+            print(f"  {p}")
+    report = out / "report" / "report.html"
+    if report.is_file():
+        print(f"Report: {report}")
+    print(f"Logs: {workdir / 'logs' / 'demo'}")
+    return 0
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "item"):
+        return obj.item()
+    return obj
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from jointmap.config import REPO_ROOT
+
+    p = argparse.ArgumentParser(prog="jointmap", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"jointmap {__version__}")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    q = sub.add_parser("ingest", help="cloud -> cloud.laz (point_id, outlier flag) + stats")
+    q.add_argument("cloud", help="input cloud (LAS/LAZ/E57/PLY/text)")
+    q.add_argument("--out-cloud", required=True, help="output LAZ")
+    q.add_argument("--out-stats", required=True, help="output cloud_stats.parquet")
+    q.add_argument("--outlier-k", type=_positive_int, default=16)
+    q.add_argument("--outlier-std-ratio", type=float, default=3.0)
+    q.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1)
+    q.set_defaults(func=_cmd_ingest)
+
+    q = sub.add_parser("synth", help="generate a synthetic slope site with ground truth")
+    q.add_argument("--scenario", required=True, help="scenario name (see jointmap.synth)")
+    q.add_argument("--points", type=_positive_int, required=True, help="number of TLS points")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--out", required=True, help="output site folder")
+    q.set_defaults(func=_cmd_synth)
+
+    q = sub.add_parser("check-config", help="validate config.yaml and the site table")
+    q.add_argument("--configfile", default=str(REPO_ROOT / "config" / "config.yaml"))
+    q.add_argument("--sites", help="site table (overrides the config's `sites`)")
+    q.set_defaults(func=_cmd_check_config)
+
+    q = sub.add_parser("demo", help="generate the demo site and run the whole workflow on it")
+    q.add_argument("--workdir", default="demo", help="working folder (default: ./demo)")
+    q.add_argument("--points", type=_positive_int, default=DEMO_POINTS)
+    q.add_argument("--seed", type=int, default=DEMO_SEED)
+    q.add_argument("--cores", type=_positive_int, default=os.cpu_count() or 1)
+    q.set_defaults(func=_cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from jointmap.workflow import configure_logging
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    configure_logging(level=logging.DEBUG if args.verbose else logging.INFO)
+    try:
+        return args.func(args)
+    except JointmapError as exc:
+        kind = "config error" if isinstance(exc, ConfigError) else "error"
+        print(f"jointmap: {kind}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("jointmap: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
