@@ -33,7 +33,10 @@ from jointmap.io import (
 pdal = pytest.importorskip("pdal")
 
 E0, N0 = 512_345.678, 4_123_456.789  # UTM-like offsets (metres)
-WKT = 'PROJCS["WGS 84 / UTM zone 33N",GEOGCS["WGS 84",DATUM["WGS_1984",SPHEROID["WGS 84",6378137,298.257223563]]]]'
+WKT = (
+    'PROJCS["WGS 84 / UTM zone 33N",GEOGCS["WGS 84",'
+    'DATUM["WGS_1984",SPHEROID["WGS 84",6378137,298.257223563]]]]'
+)
 
 
 def _utm_cloud(n=5000, seed=0):
@@ -98,6 +101,21 @@ def test_rgb_uses_point_format_7(tmp_path):
     np.testing.assert_array_equal(cloud.dims["green"], rgb["green"])
 
 
+def test_array_valued_extra_bytes_are_split(tmp_path):
+    xyz, _ = _utm_cloud(30)
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.add_extra_dims([laspy.ExtraBytesParams(name="vec", type="3f8")])
+    las = laspy.LasData(header)
+    las.points = laspy.ScaleAwarePointRecord.zeros(30, header=header)
+    las.x, las.y, las.z = xyz.T
+    vec = np.arange(90, dtype=np.float64).reshape(30, 3)
+    las.vec = vec
+    las.write(tmp_path / "v.las")
+    cloud = read_cloud(tmp_path / "v.las")
+    for j in range(3):
+        np.testing.assert_array_equal(cloud.dims[f"vec_{j}"], vec[:, j])
+
+
 def test_write_cloud_validates_arguments(tmp_path):
     xyz, _ = _utm_cloud(10)
     with pytest.raises(ValueError, match="xyz must have shape"):
@@ -120,17 +138,34 @@ def test_write_cloud_validates_arguments(tmp_path):
 def test_pdal_written_las_normals_map_back(tmp_path):
     """writers.las names normals NormalX/Y/Z; read_cloud returns them as nx, ny, nz."""
     n = 50
-    arr = np.zeros(n, dtype=[("X", "f8"), ("Y", "f8"), ("Z", "f8"), ("NormalX", "f8"),
-                             ("NormalY", "f8"), ("NormalZ", "f8"), ("Intensity", "u2")])
+    arr = np.zeros(
+        n,
+        dtype=[
+            ("X", "f8"),
+            ("Y", "f8"),
+            ("Z", "f8"),
+            ("NormalX", "f8"),
+            ("NormalY", "f8"),
+            ("NormalZ", "f8"),
+            ("Intensity", "u2"),
+        ],
+    )
     arr["X"] = E0 + np.arange(n)
     arr["Y"] = N0
     arr["Z"] = 100.0
     arr["NormalZ"] = 1.0
     arr["Intensity"] = np.arange(n)
     out = tmp_path / "pdal.las"
-    pdal.Writer.las(filename=str(out), extra_dims="all", scale_x=1e-4, scale_y=1e-4,
-                    scale_z=1e-4, offset_x="auto", offset_y="auto",
-                    offset_z="auto").pipeline(arr).execute()
+    pdal.Writer.las(
+        filename=str(out),
+        extra_dims="all",
+        scale_x=1e-4,
+        scale_y=1e-4,
+        scale_z=1e-4,
+        offset_x="auto",
+        offset_y="auto",
+        offset_z="auto",
+    ).pipeline(arr).execute()
     cloud = read_cloud(out)
     assert {"nx", "ny", "nz"} <= set(cloud.dims)
     assert "NormalX" not in cloud.dims
@@ -195,7 +230,11 @@ def test_pdal_translate_fixture(tmp_path):
     xyz, _ = _utm_cloud(200)
     src = write_cloud(tmp_path / "src.las", xyz)
     dst = tmp_path / "dst.ply"
-    subprocess.run(["pdal", "translate", str(src), str(dst), "--writers.ply.storage_mode=little endian"], check=True, capture_output=True)
+    subprocess.run(
+        ["pdal", "translate", str(src), str(dst), "--writers.ply.storage_mode=little endian"],
+        check=True,
+        capture_output=True,
+    )
     a, b = read_cloud(src), read_cloud(dst)
     np.testing.assert_allclose(b.xyz, a.xyz, rtol=0, atol=1e-9)
 
@@ -228,7 +267,12 @@ def _png_bytes():
     def chunk(tag, data):
         return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
 
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", ihdr)
+        + chunk(b"IDAT", zlib.compress(raw))
+        + chunk(b"IEND", b"")
+    )
 
 
 def test_missing_file(tmp_path):
@@ -363,8 +407,15 @@ def test_write_table_provenance(tmp_path):
     inp.write_bytes(b"input bytes")
     cfg = {"k": 16, "std_ratio": 3.0}
     df = pd.DataFrame({"a": [1, 2, 3], "b": [0.5, 1.5, 2.5]})
-    out = write_table(df, tmp_path / "sub" / "t.parquet", stage="ingest", config=cfg,
-                      inputs=[inp], wall_time_s=1.25, extra={"site": "demo"})
+    out = write_table(
+        df,
+        tmp_path / "sub" / "t.parquet",
+        stage="ingest",
+        config=cfg,
+        inputs=[inp],
+        wall_time_s=1.25,
+        extra={"site": "demo"},
+    )
     pd.testing.assert_frame_equal(read_table(out), df)
     prov = read_provenance(out)
     assert {"version", "stage", "config_hash", "inputs", "wall_time_s", "created_utc"} <= set(prov)
@@ -381,8 +432,12 @@ def test_write_table_provenance(tmp_path):
 
 def test_write_table_missing_input_writes_nothing(tmp_path):
     with pytest.raises(InputError, match="missing.bin"):
-        write_table(pd.DataFrame({"a": [1]}), tmp_path / "t.parquet", stage="x",
-                    inputs=[tmp_path / "missing.bin"])
+        write_table(
+            pd.DataFrame({"a": [1]}),
+            tmp_path / "t.parquet",
+            stage="x",
+            inputs=[tmp_path / "missing.bin"],
+        )
     assert not (tmp_path / "t.parquet").exists()
 
 

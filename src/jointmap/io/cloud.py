@@ -137,9 +137,7 @@ def _read_las(path: Path, threads: int | None) -> PointCloud:
         raise InputError(f"{path}: corrupt or truncated LAS/LAZ ({_one_line(exc)})") from None
     n = len(las.points)
     if n != n_expected:
-        raise InputError(
-            f"{path}: truncated LAS/LAZ (header says {n_expected} points, read {n})"
-        )
+        raise InputError(f"{path}: truncated LAS/LAZ (header says {n_expected} points, read {n})")
     xyz = np.empty((n, 3), dtype=np.float64)
     xyz[:, 0] = las.x
     xyz[:, 1] = las.y
@@ -149,7 +147,12 @@ def _read_las(path: Path, threads: int | None) -> PointCloud:
     for name in las.point_format.dimension_names:
         if name in ("X", "Y", "Z"):
             continue
-        dims[_NORMAL_ALIASES.get(name, name)] = np.array(las[name])
+        values = np.array(las[name])
+        if values.ndim == 2:  # array-valued extra bytes (e.g. "3f8"): one dim per component
+            for j in range(values.shape[1]):
+                dims[f"{name}_{j}"] = np.ascontiguousarray(values[:, j])
+        else:
+            dims[_NORMAL_ALIASES.get(name, name)] = values
     crs_wkt = None
     for vlr in list(header.vlrs) + list(getattr(las, "evlrs", None) or []):
         if isinstance(vlr, laspy.vlrs.known.WktCoordinateSystemVlr):
@@ -300,7 +303,7 @@ def read_las_provenance(path: str | os.PathLike) -> dict | None:
 
 # --------------------------------------------------------------------------------- writing
 
-_EXTRA_NAME = re.compile(r"^[A-Za-z0-9_ .\-]{1,32}$")
+_EXTRA_NAME = re.compile(r"^[\x21-\x7e][\x20-\x7e]{0,31}$")  # printable ASCII, <= 32 bytes
 
 
 def _as_field(name: str, values: np.ndarray, target: np.dtype) -> np.ndarray:
@@ -421,7 +424,10 @@ def write_cloud(
         if not _EXTRA_NAME.match(name):
             raise ValueError(f"dims name {name!r} is not a valid LAS extra-bytes name (<= 32)")
     header.add_extra_dims(
-        [laspy.ExtraBytesParams(name=name, type=_extra_dtype(name, arrays[name])) for name in extras]
+        [
+            laspy.ExtraBytesParams(name=name, type=_extra_dtype(name, arrays[name]))
+            for name in extras
+        ]
     )
 
     if n:
@@ -466,7 +472,5 @@ def write_cloud(
 
     with atomic_output(p) as tmp, open(tmp, "wb") as f:
         las.write(f, do_compress=suffix == ".laz", laz_backend=_laz_backend(threads))
-    logger.info(
-        "wrote %d points, %d dims (%d extra) to %s", n, len(arrays), len(extras), p
-    )
+    logger.info("wrote %d points, %d dims (%d extra) to %s", n, len(arrays), len(extras), p)
     return p

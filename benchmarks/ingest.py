@@ -1,0 +1,208 @@
+"""Ingest throughput benchmark: ``jointmap.ingest.ingest_cloud`` vs a bare laspy read + write.
+
+For each size (default 1 M and 12.8 M points, the paper's Scene A) the script generates a
+cloud with plain numpy -- points on a wavy rock-slope-like surface at UTM offsets
+(E 500 000+, N 4 000 000+ m), 0.1 % isolated outliers, intensity and GPS time -- writes it as
+LAZ with laspy, then in the same run, on the same file, times
+
+* ``laspy``: ``laspy.read`` + ``LasData.write`` to LAZ (the floor: decode + encode only);
+* ``ingest``: the full stage (read, point_id, statistical outlier test, spacing/density,
+  LAZ + Parquet with provenance, atomic renames), broken down into its steps.
+
+Each size runs in its own subprocess so peak memory (max RSS) is per size. Results go to
+``benchmarks/results/ingest.md``.
+
+Usage::
+
+    python benchmarks/ingest.py                  # 1 M and 12.8 M points
+    python benchmarks/ingest.py --sizes 200000   # quick check
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import laspy
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results" / "ingest.md"
+E0, N0, Z0 = 512_000.0, 4_231_000.0, 350.0
+DENSITY_PTS_M2 = 4000.0  # ~1.6 cm spacing, typical of a close-range TLS scan
+
+
+def make_cloud(n: int, path: Path, seed: int = 0) -> None:
+    """Write `n` points on a wavy surface (UTM offsets) to a LAZ file with laspy."""
+    rng = np.random.default_rng(seed)
+    area = n / DENSITY_PTS_M2
+    width = np.sqrt(area * 2.5)  # 2.5 : 1 slope face
+    height = area / width
+    u = rng.uniform(0, width, n)
+    v = rng.uniform(0, height, n)
+    w = (
+        0.8 * np.sin(u / 3.1) * np.cos(v / 2.3)
+        + 0.15 * np.sin(u / 0.37 + v / 0.53)
+        + 0.002 * rng.normal(size=n)
+    )
+    x = E0 + u
+    y = N0 + 0.6 * v + 0.8 * w  # face dips ~55 deg towards the scanner
+    z = Z0 + 0.8 * v - 0.6 * w
+    far = rng.choice(n, max(1, n // 1000), replace=False)
+    x[far] += rng.normal(0, 2.0, far.size)
+    y[far] -= rng.uniform(1.0, 5.0, far.size)
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.offsets = np.floor([x.min(), y.min(), z.min()])
+    header.scales = np.full(3, 1e-4)
+    las = laspy.LasData(header)
+    las.points = laspy.ScaleAwarePointRecord.zeros(n, header=header)
+    las.x, las.y, las.z = x, y, z
+    las.intensity = rng.integers(0, 65535, n, dtype=np.uint16)
+    las.gps_time = np.arange(n) * 1e-6
+    las.write(path)
+
+
+def bare_laspy(src: Path, dst: Path) -> float:
+    t = time.perf_counter()
+    las = laspy.read(src)
+    las.write(dst)
+    return time.perf_counter() - t
+
+
+def run_one(n: int, threads: int) -> dict:
+    """Generate, then time laspy and ingest on the same file (runs in a subprocess)."""
+    from jointmap.ingest import ingest_cloud
+
+    steps: dict[str, float] = {}
+    marks = {
+        "read ": "read",
+        "outlier test (": "outliers",
+        "cloud stats:": "stats",
+        "wrote ": "write_laz",
+        "ingest done": "write_parquet",
+    }
+
+    class StepTimer(logging.Handler):
+        def __init__(self):
+            super().__init__()
+            self.last = None
+
+        def emit(self, record):
+            msg = record.getMessage()
+            for prefix, name in marks.items():
+                if msg.startswith(prefix) and name not in steps and self.last is not None:
+                    steps[name] = record.created - self.last
+                    self.last = record.created
+                    return
+            if msg.startswith("ingest ") and self.last is None:
+                self.last = record.created
+
+    logging.getLogger("jointmap").setLevel(logging.INFO)
+    logging.getLogger("jointmap").addHandler(StepTimer())
+    with tempfile.TemporaryDirectory(prefix="jointmap-bench-") as tmp:
+        tmp = Path(tmp)
+        src = tmp / "scan.laz"
+        t = time.perf_counter()
+        make_cloud(n, src)
+        t_gen = time.perf_counter() - t
+        size_mb = src.stat().st_size / 2**20
+        t_laspy = bare_laspy(src, tmp / "bare.laz")
+        t = time.perf_counter()
+        stats = ingest_cloud(src, tmp / "cloud.laz", tmp / "cloud_stats.parquet", threads=threads)
+        t_ingest = time.perf_counter() - t
+    return {
+        "n": n,
+        "threads": threads,
+        "size_mb": size_mb,
+        "t_generate_s": t_gen,
+        "t_laspy_s": t_laspy,
+        "t_ingest_s": t_ingest,
+        "steps": steps,
+        "n_outliers": stats["n_outliers"],
+        "n_injected": max(1, n // 1000),
+        "spacing_m": stats["median_spacing_m"],
+        "density": stats["density_pts_m2"],
+        "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+
+
+def write_table(rows: list[dict], path: Path) -> None:
+    lines = [
+        "# Ingest benchmark",
+        "",
+        "Generated by `benchmarks/ingest.py` (plain-numpy wavy surface at UTM offsets, 0.1 %",
+        "injected outliers, LAZ input). `laspy` = bare `laspy.read` + `LasData.write` (LAZ) of",
+        "the same file in the same run; `ingest` = `jointmap.ingest.ingest_cloud` end to end.",
+        "",
+        f"Machine: {platform.machine()}, {os.cpu_count()} CPUs visible (shared), "
+        f"Python {platform.python_version()}, laspy {laspy.__version__}, numpy {np.__version__}.",
+        "",
+        "| points | LAZ MB | threads | laspy r+w s | ingest s | ingest / laspy | ingest Mpts/s "
+        "| read s | outliers s | stats s | write LAZ s | Parquet s | peak RSS MB "
+        "| flagged / injected | spacing mm | density pts/m² |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        s = r["steps"]
+        lines.append(
+            f"| {r['n']:,} | {r['size_mb']:.0f} | {r['threads']} | {r['t_laspy_s']:.1f} "
+            f"| {r['t_ingest_s']:.1f} | {r['t_ingest_s'] / r['t_laspy_s']:.1f}x "
+            f"| {r['n'] / r['t_ingest_s'] / 1e6:.2f} "
+            + " ".join(
+                f"| {s.get(k, float('nan')):.1f}"
+                for k in ("read", "outliers", "stats", "write_laz", "write_parquet")
+            )
+            + f" | {r['max_rss_mb']:.0f} | {r['n_outliers']:,} / {r['n_injected']:,} "
+            f"| {1e3 * r['spacing_m']:.1f} | {r['density']:.0f} |"
+        )
+    lines += [
+        "",
+        "Steps come from the stage's log timestamps: read = LAZ decode; outliers = k-d tree",
+        "build + 16-NN query of every point (chunked); stats = spacing/density on a 200 k",
+        "subsample; write LAZ = provenance (input SHA-256) + encode with the extra dims",
+        "`point_id`, `outlier`; Parquet = stats table with provenance (hashes the input again).",
+        "'flagged' = points whose mean 16-NN distance exceeds mean + 3 std (Rusu et al. 2008);",
+        "it may differ slightly from the injected count (injected points that land near the",
+        "surface are not outliers; the surface's own sparse tail can be flagged).",
+        "",
+    ]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1_000_000, 12_800_000])
+    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.one:
+        print(json.dumps(run_one(args.one, args.threads)))
+        return 0
+    rows = []
+    for n in args.sizes:
+        res = subprocess.run(
+            [sys.executable, __file__, "--one", str(n), "--threads", str(args.threads)],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+        row = json.loads(res.stdout.strip().splitlines()[-1])
+        print(json.dumps(row), file=sys.stderr)
+        rows.append(row)
+    write_table(rows, args.out)
+    print(args.out.read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,86 @@
+"""`jointmap` CLI: stages on plain files; bad input is one line on stderr, exit status 2."""
+
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import tool
+
+from jointmap.io import read_cloud, write_cloud
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([tool("jointmap"), *args], capture_output=True, text=True, timeout=300)
+
+
+def _error_line(res: subprocess.CompletedProcess) -> str:
+    assert res.returncode == 2, res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if ln.startswith("jointmap: ")]
+    assert len(lines) == 1, res.stderr
+    assert "Traceback" not in res.stderr
+    return lines[0]
+
+
+def test_ingest_cli_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    xyz = np.column_stack(
+        [
+            500_000 + rng.uniform(0, 10, 5000),
+            4_100_000 + rng.uniform(0, 10, 5000),
+            300 + rng.normal(0, 0.01, 5000),
+        ]
+    )
+    src = write_cloud(tmp_path / "in.las", xyz)
+    res = _cli(
+        "ingest",
+        str(src),
+        "--out-cloud",
+        str(tmp_path / "o.laz"),
+        "--out-stats",
+        str(tmp_path / "s.parquet"),
+    )
+    assert res.returncode == 0, res.stderr
+    out = read_cloud(tmp_path / "o.laz")
+    assert np.abs(out.xyz - xyz).max() <= 5e-4
+    assert int(pd.read_parquet(tmp_path / "s.parquet")["n_points"].iloc[0]) == 5000
+
+
+@pytest.mark.parametrize("kind", ["missing", "prose", "empty_las"])
+def test_ingest_cli_bad_input_one_line(tmp_path, kind):
+    if kind == "missing":
+        path = tmp_path / "nope.las"
+    elif kind == "prose":
+        path = tmp_path / "notes.las"
+        path.write_text("this is not a point cloud\n" * 20)
+    else:
+        path = write_cloud(tmp_path / "empty.las", np.zeros((0, 3)))
+    res = _cli(
+        "ingest",
+        str(path),
+        "--out-cloud",
+        str(tmp_path / "o.laz"),
+        "--out-stats",
+        str(tmp_path / "s.parquet"),
+    )
+    line = _error_line(res)
+    assert path.name in line
+    assert not (tmp_path / "o.laz").exists() and not (tmp_path / "s.parquet").exists()
+
+
+def test_synth_cli_unknown_scenario():
+    line = _error_line(
+        _cli("synth", "--scenario", "no_such_rock", "--points", "5000", "--out", "x")
+    )
+    assert "no_such_rock" in line
+
+
+def test_check_config_bad_table(tmp_path):
+    p = tmp_path / "s.tsv"
+    p.write_text(
+        "site\tcloud\tslope_dip_direction\tslope_dip\tfriction_angle\na\tnone.las\t1\t2\t3\n"
+    )
+    line = _error_line(_cli("check-config", "--sites", str(p)))
+    assert "site 'a': column 'cloud': file not found" in line
