@@ -1,0 +1,276 @@
+"""Segmentation and parameter accuracy against synthetic ground truth.
+
+Truth facets are matched one-to-one to predicted planes by point IoU (intersection over union
+of their point sets), greedily in decreasing IoU, keeping pairs with IoU >= ``min_iou`` (0.5).
+Angles in degrees; orientation convention as DESIGN.md (upward normals, dip direction
+clockwise from North).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "Matching",
+    "match_planes",
+    "angle_diff_deg",
+    "axial_angle_deg",
+    "evaluate_segmentation",
+]
+
+
+@dataclass(frozen=True)
+class Matching:
+    """One-to-one matches between truth facets and predicted planes."""
+
+    facet_id: np.ndarray  # (M,) int, truth facet of each match
+    plane_id: np.ndarray  # (M,) int, predicted plane of each match
+    iou: np.ndarray  # (M,) float, point IoU of each match
+    facet_sizes: dict[int, int]
+    plane_sizes: dict[int, int]
+
+
+def _sizes(labels: np.ndarray) -> dict[int, int]:
+    ids, counts = np.unique(labels[labels >= 0], return_counts=True)
+    return dict(zip(ids.tolist(), counts.tolist(), strict=True))
+
+
+def match_planes(
+    truth_facet: np.ndarray, pred_plane: np.ndarray, *, min_iou: float = 0.5
+) -> Matching:
+    """Greedy one-to-one matching of truth facets and predicted planes by point IoU.
+
+    Parameters
+    ----------
+    truth_facet, pred_plane : (N,) int arrays
+        Per-point truth facet id and predicted plane id (-1 = none), same point order.
+    min_iou : float
+        Smallest IoU a match may have.
+    """
+    truth_facet = np.asarray(truth_facet, dtype=np.int64)
+    pred_plane = np.asarray(pred_plane, dtype=np.int64)
+    if truth_facet.shape != pred_plane.shape:
+        raise ValueError(
+            f"truth_facet and pred_plane must have the same shape, got {truth_facet.shape} "
+            f"and {pred_plane.shape}"
+        )
+    fs, ps = _sizes(truth_facet), _sizes(pred_plane)
+    both = (truth_facet >= 0) & (pred_plane >= 0)
+    empty = np.zeros(0, dtype=np.int64)
+    if not both.any():
+        return Matching(empty, empty, np.zeros(0), fs, ps)
+    pairs, inter = np.unique(
+        np.column_stack([truth_facet[both], pred_plane[both]]), axis=0, return_counts=True
+    )
+    f_size = np.array([fs[f] for f in pairs[:, 0]])
+    p_size = np.array([ps[p] for p in pairs[:, 1]])
+    iou = inter / (f_size + p_size - inter)
+    order = np.lexsort((pairs[:, 1], pairs[:, 0], -iou))  # deterministic tie-break
+    used_f: set[int] = set()
+    used_p: set[int] = set()
+    mf, mp, mi = [], [], []
+    for i in order:
+        if iou[i] < min_iou:
+            break
+        f, p = int(pairs[i, 0]), int(pairs[i, 1])
+        if f in used_f or p in used_p:
+            continue
+        used_f.add(f)
+        used_p.add(p)
+        mf.append(f)
+        mp.append(p)
+        mi.append(float(iou[i]))
+    return Matching(
+        np.array(mf, dtype=np.int64), np.array(mp, dtype=np.int64), np.array(mi), fs, ps
+    )
+
+
+def angle_diff_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Signed smallest difference a - b of azimuths (deg), wrapped to [-180, 180)."""
+    return (np.asarray(a, float) - np.asarray(b, float) + 180.0) % 360.0 - 180.0
+
+
+def axial_angle_deg(n1: np.ndarray, n2: np.ndarray) -> np.ndarray:
+    """Angle (deg, 0-90) between unit axes (sign of the normals ignored)."""
+    n1 = np.atleast_2d(n1)
+    n2 = np.atleast_2d(n2)
+    cos = np.abs(np.sum(n1 * n2, axis=1)) / (
+        np.linalg.norm(n1, axis=1) * np.linalg.norm(n2, axis=1)
+    )
+    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+
+
+def _rmse(x: np.ndarray) -> float:
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
+
+
+def _mean(x: np.ndarray) -> float:
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    return float(np.mean(x)) if x.size else math.nan
+
+
+def _normals(df: pd.DataFrame) -> np.ndarray:
+    return df[["nx", "ny", "nz"]].to_numpy(float)
+
+
+def _set_normals(df: pd.DataFrame) -> np.ndarray:
+    dip = np.radians(df["dip"].to_numpy(float))
+    dd = np.radians(df["dip_direction"].to_numpy(float))
+    return np.column_stack([np.sin(dip) * np.sin(dd), np.sin(dip) * np.cos(dd), np.cos(dip)])
+
+
+def _match_sets(truth_sets: pd.DataFrame, pred_sets: pd.DataFrame, max_deg: float):
+    """Greedy one-to-one matching of sets by the axial angle between mean normals."""
+    if truth_sets.empty or pred_sets.empty:
+        return []
+    tn, pn = _set_normals(truth_sets), _set_normals(pred_sets)
+    ang = np.array([[axial_angle_deg(t, p)[0] for p in pn] for t in tn])
+    pairs = []
+    used_t: set[int] = set()
+    used_p: set[int] = set()
+    for flat in np.argsort(ang, axis=None, kind="stable"):
+        i, j = np.unravel_index(flat, ang.shape)
+        if ang[i, j] > max_deg:
+            break
+        if i in used_t or j in used_p:
+            continue
+        used_t.add(int(i))
+        used_p.add(int(j))
+        pairs.append((int(i), int(j), float(ang[i, j])))
+    return pairs
+
+
+def evaluate_segmentation(
+    truth_facet: np.ndarray,
+    pred_plane: np.ndarray,
+    truth_facets: pd.DataFrame,
+    pred_planes: pd.DataFrame,
+    truth_sets: pd.DataFrame | None = None,
+    pred_sets: pd.DataFrame | None = None,
+    *,
+    min_iou: float = 0.5,
+    min_points: int = 200,
+    set_match_deg: float = 20.0,
+) -> dict:
+    """Accuracy metrics of a segmentation against truth (the paper's Tables 6-8 columns).
+
+    Recall is over truth facets with at least ``min_points`` points; plane precision is the
+    share of predicted planes with at least ``min_points`` points that match a truth facet.
+    Relative errors are ``|pred - true| / true``, averaged over matches.
+
+    Returns
+    -------
+    dict
+        recall, precision, mean_iou, dip_rmse_deg, dip_direction_rmse_deg (wrapped),
+        normal_angle_rmse_deg, trace_length_rel_error, jrc_rmse, aperture_rmse_mm,
+        spacing_rel_error (mean over matched sets), set_orientation_error_deg (per set),
+        counts, and ``flags`` (reasons a figure could not be computed).
+    """
+    m = match_planes(truth_facet, pred_plane, min_iou=min_iou)
+    flags: list[str] = []
+    big_f = {f for f, n in m.facet_sizes.items() if n >= min_points}
+    big_p = {p for p, n in m.plane_sizes.items() if n >= min_points}
+    n_rec = sum(1 for f in m.facet_id if int(f) in big_f)
+    n_prec = sum(1 for p in m.plane_id if int(p) in big_p)
+    recall = n_rec / len(big_f) if big_f else math.nan
+    precision = n_prec / len(big_p) if big_p else math.nan
+    if not big_f:
+        flags.append("no truth facet has enough points")
+    if not big_p:
+        flags.append("no predicted plane has enough points")
+
+    tf = truth_facets.set_index("facet_id").loc[m.facet_id] if len(m.facet_id) else None
+    pp = pred_planes.set_index("plane_id").loc[m.plane_id] if len(m.plane_id) else None
+    out: dict = {
+        "n_points": int(np.asarray(truth_facet).size),
+        "n_truth_facets": len(m.facet_sizes),
+        "n_truth_facets_counted": len(big_f),
+        "n_pred_planes": len(m.plane_sizes),
+        "n_pred_planes_counted": len(big_p),
+        "n_matches": len(m.facet_id),
+        "min_iou": min_iou,
+        "min_points": min_points,
+        "recall": recall,
+        "precision": precision,
+        "mean_iou": _mean(m.iou),
+    }
+    if tf is not None:
+        t, p = tf.reset_index(), pp.reset_index()
+        out["dip_rmse_deg"] = _rmse(p["dip"].to_numpy() - t["dip"].to_numpy())
+        out["dip_direction_rmse_deg"] = _rmse(
+            angle_diff_deg(p["dip_direction"].to_numpy(), t["dip_direction"].to_numpy())
+        )
+        out["normal_angle_rmse_deg"] = _rmse(axial_angle_deg(_normals(p), _normals(t)))
+        out["trace_length_rel_error"] = _mean(
+            np.abs(p["trace_length_m"].to_numpy() - t["trace_length_m"].to_numpy())
+            / t["trace_length_m"].to_numpy()
+        )
+        out["jrc_rmse"] = (
+            _rmse(p["jrc"].to_numpy() - t["jrc"].to_numpy())
+            if "jrc" in p and "jrc" in t
+            else math.nan
+        )
+        if "aperture_mm" in p and "aperture_mm" in t:
+            both = np.isfinite(p["aperture_mm"].to_numpy()) & np.isfinite(
+                t["aperture_mm"].to_numpy()
+            )
+            out["aperture_rmse_mm"] = _rmse(
+                (p["aperture_mm"].to_numpy() - t["aperture_mm"].to_numpy())[both]
+            )
+            out["n_aperture_pairs"] = int(both.sum())
+        else:
+            out["aperture_rmse_mm"] = math.nan
+    else:
+        flags.append("no matches")
+        for key in (
+            "dip_rmse_deg",
+            "dip_direction_rmse_deg",
+            "normal_angle_rmse_deg",
+            "trace_length_rel_error",
+            "jrc_rmse",
+            "aperture_rmse_mm",
+        ):
+            out[key] = math.nan
+
+    per_set = []
+    if truth_sets is not None and pred_sets is not None:
+        for i, j, ang in _match_sets(truth_sets, pred_sets, set_match_deg):
+            ts, ps_ = truth_sets.iloc[i], pred_sets.iloc[j]
+            t_sp = float(ts.get("spacing_mean_m", math.nan))
+            p_sp = float(ps_.get("spacing_mean_m", math.nan))
+            per_set.append(
+                {
+                    "truth_set_id": int(ts["set_id"]),
+                    "pred_set_id": int(ps_["set_id"]),
+                    "orientation_error_deg": ang,
+                    "spacing_true_m": t_sp,
+                    "spacing_pred_m": p_sp,
+                    "spacing_rel_error": abs(p_sp - t_sp) / t_sp if t_sp > 0 else math.nan,
+                }
+            )
+        out["n_truth_sets"] = len(truth_sets)
+        out["n_pred_sets"] = len(pred_sets)
+        out["n_matched_sets"] = len(per_set)
+    out["sets"] = per_set
+    out["spacing_rel_error"] = _mean([s["spacing_rel_error"] for s in per_set])
+    out["set_orientation_error_deg"] = _mean([s["orientation_error_deg"] for s in per_set])
+    out["flags"] = flags
+    logger.info(
+        "evaluate: %d/%d facets matched (recall %.3f, precision %.3f, mean IoU %.3f)",
+        n_rec,
+        len(big_f),
+        recall,
+        precision,
+        out["mean_iou"],
+    )
+    return out

@@ -1,0 +1,781 @@
+"""Discontinuity segmentation of a TLS cloud: normals -> sets -> planes -> parameters.
+
+Frame: the cloud's projected CRS, x = East, y = North, z = Up, metres; normals upward
+(n_z >= 0); dip / dip direction in degrees (DESIGN.md). Coordinates are shifted to a local
+origin in float64 before any arithmetic and shifted back for the centroids.
+
+Method (improving on Liu et al. 2026, Sec. 2.3.2):
+
+1. Voxel thinning to a working set (edge ``voxel_spacings`` x median spacing, enlarged
+   so that at most ``max_working_points`` remain); every input point keeps the index of
+   its voxel, which carries results back to all points.
+2. PCA normals, curvature and planarity over k nearest working points, k from
+   ``normal_radius_spacings``.
+3. Sets: density peaks of the axial normals of planar points (automatic count).
+4. Planes: per set, connected exposures on the k-NN graph (edges need parallel local
+   normals and small tangent-plane offset), MSAC then least squares, a noise-adaptive
+   band (band_sigma x robust sigma of the residuals), region growth into edge points,
+   merging of touching coplanar exposures, and carry-back to all points by a plane
+   distance test; fragments under ``min_plane_points`` are dropped.
+5. Parameters per plane and per set (module :mod:`jointmap.params`).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from jointmap.params.aperture import pair_apertures_m
+from jointmap.params.fisher import fisher_stats
+from jointmap.params.orientation import dip_dipdir2normal, normal2dip_dipdir
+from jointmap.params.roughness import jrc_from_z2, local_rms_m, plane_z2
+from jointmap.params.spacing import rqd_priest_hudson, set_spacing_m
+from jointmap.params.trace import (
+    face_trace_length_m,
+    footprint_area_m2,
+    hull_area_m2,
+    project_to_plane,
+    trace_length_m,
+)
+from jointmap.segment.normals import local_geometry, median_spacing_m, voxel_downsample
+from jointmap.segment.planes import (
+    adjacent_pairs,
+    connected_exposures,
+    fit_plane_lsq,
+    fit_plane_msac,
+    grow_labels,
+    moments_fit,
+)
+from jointmap.segment.sets import assign_sets, find_sets
+
+__all__ = ["SegmentConfig", "SegmentResult", "segment_cloud", "PLANE_COLUMNS", "SET_COLUMNS"]
+
+logger = logging.getLogger(__name__)
+
+PLANE_COLUMNS = {
+    "plane_id": "int32",
+    "set_id": "int16",
+    "roi_id": "int32",
+    "n_points": "int64",
+    "nx": "float64",
+    "ny": "float64",
+    "nz": "float64",
+    "d": "float64",
+    "dip_direction": "float64",
+    "dip": "float64",
+    "centroid_x": "float64",
+    "centroid_y": "float64",
+    "centroid_z": "float64",
+    "rms_m": "float64",
+    "trace_length_m": "float64",
+    "trace_face_length_m": "float64",
+    "area_m2": "float64",
+    "persistence": "float64",
+    "roughness_rms_mm": "float64",
+    "z2": "float64",
+    "jrc": "float64",
+    "aperture_mm": "float64",
+    "flag_small": "bool",
+    "flag_curved": "bool",
+    "flag_unset": "bool",
+}
+SET_COLUMNS = {
+    "set_id": "int16",
+    "dip_direction": "float64",
+    "dip": "float64",
+    "fisher_k": "float64",
+    "alpha95_deg": "float64",
+    "n_planes": "int64",
+    "n_points": "int64",
+    "spacing_mean_m": "float64",
+    "spacing_std_m": "float64",
+    "frequency_per_m": "float64",
+    "rqd_pct": "float64",
+}
+
+
+@dataclass(frozen=True)
+class SegmentConfig:
+    """Tunables of :func:`segment_cloud`. Distances are in multiples of the cloud's median
+    point spacing s (``*_spacings``) unless named ``_m``; ``None`` means automatic.
+
+    Attributes
+    ----------
+    voxel_spacings : float
+        Working voxel edge / s (thinning for speed; centroids also average noise).
+    max_working_points : int
+        The voxel grows until the working set is at most this large.
+    normal_radius_spacings : float
+        PCA neighbourhood radius / s; k = pi (r / voxel)^2, clipped to [10, 48].
+    curvature_max : float
+        A working point is planar if its change of curvature is below
+        max(curvature_max, 2 x median curvature) (noise adaptive), capped at 0.1.
+    kde_cone_deg, peak_separation_deg, min_set_share, assign_max_deg, max_sets :
+        Set detection, see :func:`jointmap.segment.sets.find_sets`.
+    unset_planes : bool
+        Also form planes from planar points of no set (random joints), set_id -1.
+    edge_angle_deg : float
+        Largest angle between local normals of two connected points.
+    connect_spacings : float
+        Longest graph edge / voxel edge.
+    ransac_distance_m : float or None
+        MSAC inlier distance; None: max(3 sigma_w, 0.25 s), sigma_w the median local
+        scatter of planar working points.
+    ransac_trials : int
+    band_sigma : float
+        Final membership band = band_sigma x 1.4826 MAD of the residuals (>= the MSAC
+        distance), so wavy or noisier planes keep all their points.
+    band_max_spacings : float
+        Upper bound of the band / s.
+    merge_angle_deg : float
+        Touching exposures closer than this in orientation are merged if coplanar.
+    merge_distance_m : float or None
+        Coplanarity tolerance for merging, and the smallest spacing between distinct
+        parallel planes; None: max(3 sigma_full, 2 s).
+    min_plane_points : int
+        Planes with fewer input points are dropped.
+    min_points : int
+        Clouds (or ROI unions) with fewer valid points give an empty, flagged result.
+    roughness_step_spacings : float
+        Profile sampling interval for Z2 / s (Z2 and hence JRC depend on it).
+    roughness_window_m : float
+        Profile window length (Barton's 100 mm), metres.
+    area_cell_spacings : float
+        Raster cell for the exposed area / s.
+    aperture_max_m, aperture_angle_deg : float
+        Opposing walls: largest gap and largest angle.
+    slope_dip_deg, slope_dip_direction_deg : float or None
+        Slope face orientation; when given, ``trace_face_length_m`` is computed.
+    seed : int
+    """
+
+    voxel_spacings: float = 2.0
+    max_working_points: int = 1_500_000
+    normal_radius_spacings: float = 6.0
+    curvature_max: float = 0.02
+    kde_cone_deg: float = 4.0
+    peak_separation_deg: float = 12.0
+    min_set_share: float = 0.02
+    assign_max_deg: float = 20.0
+    max_sets: int = 12
+    unset_planes: bool = True
+    edge_angle_deg: float = 10.0
+    connect_spacings: float = 2.5
+    ransac_distance_m: float | None = None
+    ransac_trials: int = 200
+    band_sigma: float = 3.0
+    band_max_spacings: float = 10.0
+    merge_angle_deg: float = 8.0
+    merge_distance_m: float | None = None
+    min_plane_points: int = 200
+    min_points: int = 500
+    roughness_step_spacings: float = 2.0
+    roughness_window_m: float = 0.1
+    area_cell_spacings: float = 2.5
+    aperture_max_m: float = 0.03
+    aperture_angle_deg: float = 3.0
+    slope_dip_deg: float | None = None
+    slope_dip_direction_deg: float | None = None
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in (
+            "voxel_spacings",
+            "normal_radius_spacings",
+            "connect_spacings",
+            "band_sigma",
+            "band_max_spacings",
+            "roughness_step_spacings",
+            "roughness_window_m",
+            "area_cell_spacings",
+            "kde_cone_deg",
+        ):
+            v = getattr(self, name)
+            if not v > 0:
+                raise ValueError(f"SegmentConfig.{name} must be > 0, got {v}")
+        if not 0 < self.min_set_share < 1:
+            raise ValueError(
+                f"SegmentConfig.min_set_share must be in (0, 1), got {self.min_set_share}"
+            )
+        if self.min_plane_points < 3:
+            raise ValueError(
+                f"SegmentConfig.min_plane_points must be >= 3, got {self.min_plane_points}"
+            )
+
+
+@dataclass(frozen=True)
+class SegmentResult:
+    """Output of :func:`segment_cloud` (all per-point arrays in input order).
+
+    Attributes
+    ----------
+    plane_id : (N,) int32 ndarray
+        Plane per input point, -1 none.
+    set_id : (N,) int16 ndarray
+        Set of the point's plane, -1 none.
+    roi_id : (N,) int32 ndarray
+        First ROI containing the point, -1 none (unguided: all -1).
+    normals : (N, 3) float32 ndarray
+        Local PCA normal of the point's working voxel (upward); NaN where undefined.
+    planes : pandas.DataFrame
+        One row per plane, columns :data:`PLANE_COLUMNS` (DESIGN.md planes.parquet).
+    sets : pandas.DataFrame
+        One row per set, columns :data:`SET_COLUMNS` (DESIGN.md sets.parquet +
+        frequency and RQD from the total frequency).
+    warnings : list of str
+        Human-readable problems with the data (bad input, empty ROIs, no planes...).
+    flags : dict
+        ``status`` ("ok" or "empty"), ``reasons`` (list of codes such as "too_few_points",
+        "collinear", "no_planar_surfaces", "no_sets", "no_planes", "nonfinite_points",
+        "empty_rois"), and the parameters actually used (spacing_m, voxel_m, k, ...).
+    """
+
+    plane_id: np.ndarray
+    set_id: np.ndarray
+    roi_id: np.ndarray
+    normals: np.ndarray
+    planes: pd.DataFrame
+    sets: pd.DataFrame
+    warnings: list[str] = field(default_factory=list)
+    flags: dict = field(default_factory=dict)
+
+    @property
+    def empty(self) -> bool:
+        """True when no plane was found."""
+        return len(self.planes) == 0
+
+
+def _empty_frame(cols: dict) -> pd.DataFrame:
+    return pd.DataFrame({c: pd.Series([], dtype=t) for c, t in cols.items()})
+
+
+def _robust_sigma(res: np.ndarray, lab: np.ndarray, n_lab: int) -> np.ndarray:
+    """1.4826 x median |res| per label (labels >= 0)."""
+    out = np.full(n_lab, np.nan)
+    sel = lab >= 0
+    if not sel.any():
+        return out
+    order = np.argsort(lab[sel], kind="stable")
+    ls = lab[sel][order]
+    rs = np.abs(res[sel][order])
+    starts = np.searchsorted(ls, np.arange(n_lab))
+    ends = np.searchsorted(ls, np.arange(n_lab), side="right")
+    for i in range(n_lab):
+        if ends[i] > starts[i]:
+            out[i] = 1.4826 * np.median(rs[starts[i] : ends[i]])
+    return out
+
+
+def _point_plane_res(p: np.ndarray, lab: np.ndarray, n: np.ndarray, d: np.ndarray) -> np.ndarray:
+    res = np.full(len(p), np.inf)
+    sel = lab >= 0
+    ls = lab[sel]
+    res[sel] = np.abs(np.einsum("ij,ij->i", p[sel], n[ls]) + d[ls])
+    return res
+
+
+class _UnionFind:
+    def __init__(self, n: int):
+        self.p = np.arange(n)
+
+    def find(self, a: int) -> int:
+        while self.p[a] != a:
+            self.p[a] = self.p[self.p[a]]
+            a = self.p[a]
+        return a
+
+    def union(self, a: int, b: int) -> None:
+        ra, rb = self.find(a), self.find(b)
+        if ra != rb:
+            self.p[max(ra, rb)] = min(ra, rb)
+
+
+def segment_cloud(
+    xyz: np.ndarray,
+    *,
+    rois: Sequence[np.ndarray] | None = None,
+    config: SegmentConfig | None = None,
+    spacing_m: float | None = None,
+) -> SegmentResult:
+    """Segment discontinuity planes and measure their parameters.
+
+    Parameters
+    ----------
+    xyz : (N, 3) float64 ndarray
+        Input points in the world frame (x = E, y = N, z = up, metres; UTM offsets are
+        fine). Non-finite rows are ignored (flagged) and get -1.
+    rois : sequence of (n_i,) int ndarrays, optional
+        ROI-guided mode: indices into ``xyz`` of each ROI's points. Only points in at least
+        one ROI are segmented (the union, so overlapping ROIs do not duplicate planes);
+        every plane gets the ROI holding most of its points. None: unguided, whole cloud
+        (same code path with one ROI of all points, roi_id -1).
+    config : SegmentConfig, optional
+    spacing_m : float, optional
+        Median point spacing, metres; estimated when None.
+
+    Returns
+    -------
+    SegmentResult
+        Never raises for bad data (too few points, collinear or duplicated points, empty
+        ROIs, no planar surfaces): the result is then empty, ``flags["status"] ==
+        "empty"``, with the reason in ``flags["reasons"]`` and ``warnings``.
+
+    Raises
+    ------
+    ValueError
+        If ``xyz`` is not (N, 3), an ROI index is out of range, or ``spacing_m`` <= 0.
+    """
+    cfg = config or SegmentConfig()
+    t0 = time.perf_counter()
+    xyz = np.asarray(xyz)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise ValueError(f"xyz must have shape (N, 3), got {xyz.shape}")
+    if spacing_m is not None and not spacing_m > 0:
+        raise ValueError(f"spacing_m must be > 0, got {spacing_m}")
+    xyz = xyz.astype(np.float64, copy=False)
+    n_all = len(xyz)
+    plane_id = np.full(n_all, -1, np.int32)
+    set_id = np.full(n_all, -1, np.int16)
+    roi_id = np.full(n_all, -1, np.int32)
+    normals_out = np.full((n_all, 3), np.nan, np.float32)
+    warn: list[str] = []
+    flags: dict = {"status": "ok", "reasons": [], "config": asdict(cfg), "n_input": n_all}
+
+    def finish(planes=None, sets=None) -> SegmentResult:
+        planes = _empty_frame(PLANE_COLUMNS) if planes is None else planes
+        sets = _empty_frame(SET_COLUMNS) if sets is None else sets
+        if len(planes) == 0:
+            flags["status"] = "empty"
+            if not flags["reasons"]:
+                flags["reasons"].append("no_planes")
+                warn.append("no plane passed the size and fit criteria")
+        flags["wall_s"] = time.perf_counter() - t0
+        for w_ in warn:
+            logger.warning(w_)
+        logger.info(
+            "segment_cloud: %d points -> %d planes, %d sets in %.1f s (status %s)",
+            n_all,
+            len(planes),
+            len(sets),
+            flags["wall_s"],
+            flags["status"],
+        )
+        return SegmentResult(plane_id, set_id, roi_id, normals_out, planes, sets, warn, flags)
+
+    def fail(code: str, msg: str) -> SegmentResult:
+        flags["reasons"].append(code)
+        warn.append(msg)
+        return finish()
+
+    # ---- active points (ROI union), finite coordinates -------------------------------
+    active = np.zeros(n_all, bool)
+    if rois is None:
+        active[:] = True
+    else:
+        empty_rois = []
+        for r, idx in enumerate(rois):
+            idx = np.asarray(idx)
+            if idx.size and not np.issubdtype(idx.dtype, np.integer):
+                raise ValueError(f"rois[{r}] must hold integer indices, got {idx.dtype}")
+            idx = idx.astype(np.int64).ravel()
+            if idx.size and (idx.min() < 0 or idx.max() >= n_all):
+                raise ValueError(
+                    f"rois[{r}] has indices outside [0, {n_all}): {idx.min()}..{idx.max()}"
+                )
+            if idx.size == 0:
+                empty_rois.append(r)
+                continue
+            free = idx[roi_id[idx] < 0]
+            roi_id[free] = r
+            active[idx] = True
+        if empty_rois:
+            flags["reasons"].append("empty_rois")
+            flags["empty_rois"] = empty_rois
+            warn.append(f"{len(empty_rois)} ROI(s) without points: {empty_rois[:20]}")
+    finite = np.isfinite(xyz).all(axis=1)
+    if (~finite).any():
+        flags["reasons"].append("nonfinite_points")
+        warn.append(f"{int((~finite).sum())} points with non-finite coordinates ignored")
+    act = np.flatnonzero(active & finite)
+    flags["n_active"] = len(act)
+    if len(act) < cfg.min_points:
+        return fail(
+            "too_few_points",
+            f"{len(act)} valid points to segment, need at least min_points={cfg.min_points}",
+        )
+    origin = np.median(xyz[act], axis=0)
+    flags["origin"] = origin.tolist()
+    p = xyz[act] - origin
+    # ---- degenerate geometry ---------------------------------------------------------
+    ev = np.linalg.eigvalsh(np.cov(p[:: max(1, len(p) // 200_000)].T))
+    if not ev[2] > 0:
+        return fail("duplicated", "all points coincide (duplicated)")
+    if ev[1] < 1e-10 * ev[2]:
+        return fail("collinear", "all points are collinear: no plane can be defined")
+    sp = spacing_m if spacing_m is not None else median_spacing_m(p, rng=cfg.seed)
+    if not (np.isfinite(sp) and sp > 0):
+        return fail("duplicated", "point spacing is zero or undefined (duplicated points)")
+    flags["spacing_m"] = sp
+    # ---- 1. working set --------------------------------------------------------------
+    voxel = cfg.voxel_spacings * sp
+    for _ in range(6):
+        w, inv, cnt = voxel_downsample(p, voxel)
+        if len(w) <= cfg.max_working_points:
+            break
+        voxel *= 1.05 * np.sqrt(len(w) / cfg.max_working_points)
+    s_w = max(voxel, sp)
+    k = int(np.clip(round(np.pi * (cfg.normal_radius_spacings * sp / s_w) ** 2), 10, 48))
+    flags.update(voxel_m=voxel, n_working=len(w), k=k)
+    logger.info(
+        "working set: %d -> %d points (voxel %.4f m, spacing %.4f m), k=%d",
+        len(p),
+        len(w),
+        voxel,
+        sp,
+        k,
+    )
+    if len(w) < 30:
+        return fail("too_few_points", f"only {len(w)} working points after thinning")
+    # ---- 2. normals ------------------------------------------------------------------
+    geo = local_geometry(w, k=k)
+    normals_out[act] = geo.normals[inv].astype(np.float32)
+    fin_n = np.isfinite(geo.normals[:, 0])
+    curv = geo.curvature
+    cthr = float(
+        min(max(cfg.curvature_max, 2.0 * np.nanmedian(curv[fin_n]) if fin_n.any() else 0.0), 0.1)
+    )
+    planar = fin_n & (curv <= cthr)
+    flags.update(curvature_threshold=cthr, n_planar_working=int(planar.sum()))
+    if planar.sum() < max(30, 0.01 * len(w)):
+        return fail(
+            "no_planar_surfaces",
+            f"only {int(planar.sum())} of {len(w)} working points lie on locally planar surfaces",
+        )
+    sigma_w = float(np.nanmedian(geo.sigma_m[planar]))
+    flags["sigma_working_m"] = sigma_w
+    # ---- 3. sets ---------------------------------------------------------------------
+    model = find_sets(
+        geo.normals[planar],
+        kde_cone_deg=cfg.kde_cone_deg,
+        peak_separation_deg=cfg.peak_separation_deg,
+        min_set_share=cfg.min_set_share,
+        assign_max_deg=cfg.assign_max_deg,
+        max_sets=cfg.max_sets,
+        rng=cfg.seed,
+    )
+    n_sets = len(model.means)
+    if n_sets == 0:
+        flags["reasons"].append("no_sets")
+        warn.append("no orientation set found among the planar points")
+        if not cfg.unset_planes:
+            return finish()
+    set_w = assign_sets(geo.normals, model.means, assign_max_deg=cfg.assign_max_deg)
+    # ---- 4. planes on the working set ------------------------------------------------
+    r_conn = cfg.connect_spacings * s_w
+    offset = max(4.0 * sigma_w, 0.25 * s_w)
+    glab = np.where(planar, set_w.astype(np.int64), -2)
+    if not cfg.unset_planes:
+        glab[glab == -1] = -2
+    comp = connected_exposures(
+        w,
+        geo.normals,
+        glab,
+        geo.knn_idx,
+        geo.knn_dist_m,
+        radius_m=r_conn,
+        max_angle_deg=cfg.edge_angle_deg,
+        max_offset_m=offset,
+    )
+    mean_cnt = len(p) / len(w)
+    min_work = max(10, int(0.5 * cfg.min_plane_points / mean_cnt))
+    sizes = np.bincount(comp[comp >= 0]) if (comp >= 0).any() else np.zeros(0, int)
+    big = np.flatnonzero(sizes >= min_work)
+    thr = cfg.ransac_distance_m or max(3.0 * sigma_w, 0.25 * sp)
+    band_max = cfg.band_max_spacings * sp
+    flags.update(
+        ransac_distance_m=thr, n_components=int(len(sizes)), n_candidate_components=int(len(big))
+    )
+    logger.info(
+        "%d exposures, %d with >= %d working points; MSAC distance %.4f m",
+        len(sizes),
+        len(big),
+        min_work,
+        thr,
+    )
+    rng = np.random.default_rng(cfg.seed)
+    order = np.argsort(comp, kind="stable")
+    cs = comp[order]
+    starts = np.searchsorted(cs, big)
+    ends = np.searchsorted(cs, big, side="right")
+    wl = np.full(len(w), -1, np.int64)
+    pn, pd_, pband, pset = [], [], [], []
+    for j in range(len(big)):
+        if j and j % 200 == 0:
+            logger.info("fitting exposure %d / %d", j, len(big))
+        idx = order[starts[j] : ends[j]]
+        q = w[idx]
+        fit = fit_plane_msac(q, threshold_m=thr, n_trials=cfg.ransac_trials, rng=rng)
+        if fit is None:
+            continue
+        nrm, dd = fit.normal, fit.d
+        band = thr
+        for _ in range(3):
+            res = np.abs(q @ nrm + dd)
+            band = float(np.clip(cfg.band_sigma * 1.4826 * np.median(res), thr, band_max))
+            f2 = fit_plane_lsq(q[res <= band])
+            if f2 is None:
+                break
+            nrm, dd = f2.normal, f2.d
+        inl = np.abs(q @ nrm + dd) <= band
+        if inl.sum() < min_work:
+            continue
+        wl[idx[inl]] = len(pn)
+        pn.append(nrm)
+        pd_.append(dd)
+        pband.append(band)
+        pset.append(int(glab[idx[0]]))
+    if not pn:
+        return fail("no_planes", "no planar exposure large enough was found")
+    pn, pd_, pband, pset = np.array(pn), np.array(pd_), np.array(pband), np.array(pset)
+    nrm_planar = np.where(planar[:, None], geo.normals, np.nan)
+    n_iter = int(np.ceil(cfg.normal_radius_spacings * sp / s_w)) + 2
+    wl = grow_labels(
+        w,
+        wl,
+        pn,
+        pd_,
+        pband,
+        geo.knn_idx,
+        geo.knn_dist_m,
+        radius_m=r_conn,
+        n_iter=n_iter,
+        normals=nrm_planar,
+        max_angle_deg=cfg.assign_max_deg,
+    )
+    # ---- merge touching coplanar exposures --------------------------------------------
+    n_pl = len(pn)
+    pn, pd_, cen, rms, cntp = moments_fit(w, wl, n_pl)
+    pairs = adjacent_pairs(wl, geo.knn_idx, geo.knn_dist_m, radius_m=r_conn)
+    uf = _UnionFind(n_pl)
+    cos_m = np.cos(np.radians(cfg.merge_angle_deg))
+    n_merged = 0
+    for a, b in pairs:
+        if not (np.isfinite(pn[a, 0]) and np.isfinite(pn[b, 0])):
+            continue
+        if abs(pn[a] @ pn[b]) < cos_m:
+            continue
+        tol = max(pband[a], pband[b])
+        if abs(pn[a] @ cen[b] + pd_[a]) > 2 * tol and abs(pn[b] @ cen[a] + pd_[b]) > 2 * tol:
+            continue
+        ia, ib = np.flatnonzero(wl == a), np.flatnonzero(wl == b)
+        ia = ia[:: max(1, len(ia) // 5000)]
+        ib = ib[:: max(1, len(ib) // 5000)]
+        f = fit_plane_lsq(w[np.concatenate([ia, ib])])
+        if f is None:
+            continue
+        ra = np.abs(w[ia] @ f.normal + f.d)
+        rb = np.abs(w[ib] @ f.normal + f.d)
+        if np.mean(ra <= tol) > 0.9 and np.mean(rb <= tol) > 0.9:
+            uf.union(int(a), int(b))
+            n_merged += 1
+    root = np.array([uf.find(i) for i in range(n_pl)])
+    _, remap = np.unique(root, return_inverse=True)
+    remap = remap.ravel()
+    keep_set = np.zeros(remap.max() + 1, np.int64)
+    # set of a merged plane: that of its largest part
+    for i in np.argsort(cntp):
+        keep_set[remap[i]] = pset[i]
+    pset = keep_set
+    wl = np.where(wl >= 0, remap[np.maximum(wl, 0)], -1)
+    n_pl = len(pset)
+    pn, pd_, cen, rms, cntp = moments_fit(w, wl, n_pl)
+    flags["n_merged"] = n_merged
+    logger.info("merged %d touching coplanar pairs -> %d planes", n_merged, n_pl)
+    # ---- carry back to all points ------------------------------------------------------
+    lab = wl[inv]
+    ok_pl = np.isfinite(pn[:, 0])
+    pn = np.where(ok_pl[:, None], pn, 0.0)
+    pd_ = np.where(ok_pl, pd_, np.inf)
+    band_f = np.full(n_pl, thr)
+    for _ in range(2):
+        res = _point_plane_res(p, lab, pn, pd_)
+        sig = _robust_sigma(np.where(np.isfinite(res), res, 0.0), lab, n_pl)
+        band_f = np.clip(cfg.band_sigma * np.nan_to_num(sig, nan=thr), thr, band_max)
+        res = _point_plane_res(p, lab, pn, pd_)
+        lab = np.where(res <= band_f[np.maximum(lab, 0)], lab, -1)
+        # points that failed (or had no plane): try the planes of neighbouring voxels
+        fail_idx = np.flatnonzero(lab < 0)
+        kk = min(8, geo.knn_idx.shape[1])
+        for s in range(0, len(fail_idx), 1_000_000):
+            fi = fail_idx[s : s + 1_000_000]
+            nb = geo.knn_idx[inv[fi], :kk]
+            cand = wl[nb]
+            csafe = np.maximum(cand, 0)
+            near = np.linalg.norm(w[nb] - p[fi][:, None, :], axis=2) <= r_conn
+            dist = np.abs(np.einsum("nkj,nj->nk", pn[csafe], p[fi]) + pd_[csafe])
+            dist = np.where((cand >= 0) & near & (dist <= band_f[csafe]), dist, np.inf)
+            best = np.argmin(dist, axis=1)
+            okb = np.isfinite(dist[np.arange(len(fi)), best])
+            lab[fi[okb]] = cand[np.arange(len(fi)), best][okb]
+        pn2, pd2, cen, rms, cntp = moments_fit(p, lab, n_pl)
+        good = np.isfinite(pn2[:, 0])
+        pn[good], pd_[good] = pn2[good], pd2[good]
+    # ---- drop fragments, renumber ------------------------------------------------------
+    cntp = np.bincount(lab[lab >= 0], minlength=n_pl)
+    keep = (cntp >= cfg.min_plane_points) & np.isfinite(pn2[:, 0])
+    if not keep.any():
+        return fail(
+            "no_planes", f"no plane with at least min_plane_points={cfg.min_plane_points} points"
+        )
+    kept = np.flatnonzero(keep)
+    kept = kept[np.lexsort((-cntp[kept], np.where(pset[kept] < 0, 10**6, pset[kept])))]
+    new_id = np.full(n_pl, -1, np.int64)
+    new_id[kept] = np.arange(len(kept))
+    lab = np.where(lab >= 0, new_id[np.maximum(lab, 0)], -1)
+    pn, pd_, cen, rms, cntp = moments_fit(p, lab, len(kept))
+    psets = pset[kept]
+    band_f = band_f[kept]
+    plane_id[act] = lab.astype(np.int32)
+    set_id[act] = np.where(lab >= 0, psets[np.maximum(lab, 0)], -1).astype(np.int16)
+    flags["n_points_in_planes"] = int((lab >= 0).sum())
+    logger.info(
+        "%d planes hold %d of %d points (%.1f %%)",
+        len(kept),
+        int((lab >= 0).sum()),
+        len(p),
+        100.0 * (lab >= 0).sum() / len(p),
+    )
+    # ---- 5. per-plane parameters ----------------------------------------------------------
+    planes = _plane_table(p, lab, pn, pd_, cen, rms, cntp, psets, roi_id[act], origin, sp, cfg)
+    sets = _set_table(
+        planes,
+        model,
+        cfg,
+        merge_dist=max(2.0 * float(np.median(band_f)), 2.0 * sp)
+        if cfg.merge_distance_m is None
+        else cfg.merge_distance_m,
+    )
+    total_freq = float(np.nansum(sets["frequency_per_m"])) if len(sets) else float("nan")
+    flags["total_frequency_per_m"] = total_freq
+    flags["rqd_total_pct"] = (
+        float(rqd_priest_hudson(total_freq)[0]) if total_freq > 0 else float("nan")
+    )
+    if len(sets):
+        sets["rqd_pct"] = flags["rqd_total_pct"]
+    return finish(planes, sets)
+
+
+def _plane_table(p, lab, pn, pd_, cen, rms, cntp, psets, roi_act, origin, sp, cfg):
+    n_pl = len(pn)
+    order = np.argsort(lab, kind="stable")
+    ls = lab[order]
+    starts = np.searchsorted(ls, np.arange(n_pl))
+    ends = np.searchsorted(ls, np.arange(n_pl), side="right")
+    dip, dd = normal2dip_dipdir(pn)
+    slope_n = None
+    if cfg.slope_dip_deg is not None and cfg.slope_dip_direction_deg is not None:
+        slope_n = dip_dipdir2normal(cfg.slope_dip_deg, cfg.slope_dip_direction_deg)[0]
+    cols = {
+        c: np.full(n_pl, np.nan)
+        for c in (
+            "trace_length_m",
+            "trace_face_length_m",
+            "area_m2",
+            "persistence",
+            "roughness_rms_mm",
+            "z2",
+        )
+    }
+    roi_pl = np.full(n_pl, -1, np.int64)
+    xyz_list = []
+    for i in range(n_pl):
+        if i and i % 200 == 0:
+            logger.info("parameters of plane %d / %d", i, n_pl)
+        idx = order[starts[i] : ends[i]]
+        q = p[idx]
+        xyz_list.append(q if len(q) <= 20000 else q[:: len(q) // 20000 + 1])
+        uv, wres = project_to_plane(q, pn[i], cen[i])
+        cols["trace_length_m"][i] = trace_length_m(uv)
+        if slope_n is not None:
+            cols["trace_face_length_m"][i] = face_trace_length_m(q, pn[i], slope_n)
+        area = footprint_area_m2(uv, cell_m=cfg.area_cell_spacings * sp)
+        cols["area_m2"][i] = area
+        ha = hull_area_m2(uv)
+        cols["persistence"][i] = min(area / ha, 1.0) if ha > 0 else np.nan
+        cols["roughness_rms_mm"][i] = 1000.0 * local_rms_m(
+            uv, wres, window_m=cfg.roughness_window_m
+        )
+        cols["z2"][i] = plane_z2(
+            uv, wres, dx_m=cfg.roughness_step_spacings * sp, window_m=cfg.roughness_window_m
+        )
+        r = roi_act[idx]
+        r = r[r >= 0]
+        if len(r):
+            roi_pl[i] = np.bincount(r).argmax()
+    ap = pair_apertures_m(
+        xyz_list, pn, psets, max_angle_deg=cfg.aperture_angle_deg, max_gap_m=cfg.aperture_max_m
+    )
+    curved = rms > np.maximum(3.0 * cols["roughness_rms_mm"] / 1000.0, 0.005)
+    df = pd.DataFrame(
+        {
+            "plane_id": np.arange(n_pl, dtype=np.int32),
+            "set_id": psets.astype(np.int16),
+            "roi_id": roi_pl.astype(np.int32),
+            "n_points": cntp.astype(np.int64),
+            "nx": pn[:, 0],
+            "ny": pn[:, 1],
+            "nz": pn[:, 2],
+            # d refers to world coordinates: n . x_world + d = 0
+            "d": pd_ - pn @ origin,
+            "dip_direction": dd,
+            "dip": dip,
+            "centroid_x": cen[:, 0] + origin[0],
+            "centroid_y": cen[:, 1] + origin[1],
+            "centroid_z": cen[:, 2] + origin[2],
+            "rms_m": rms,
+            **cols,
+            "jrc": jrc_from_z2(cols["z2"]),
+            "aperture_mm": ap * 1000.0,
+            "flag_small": cntp < 2 * cfg.min_plane_points,
+            "flag_curved": curved,
+            "flag_unset": psets < 0,
+        }
+    )
+    return df.astype(PLANE_COLUMNS)[list(PLANE_COLUMNS)]
+
+
+def _set_table(planes: pd.DataFrame, model, cfg: SegmentConfig, merge_dist: float):
+    rows = []
+    ids = sorted(s for s in planes["set_id"].unique() if s >= 0)
+    for s in ids:
+        sel = planes[planes["set_id"] == s]
+        nrm = sel[["nx", "ny", "nz"]].to_numpy()
+        fs = fisher_stats(nrm)
+        mean = fs.mean_normal if len(sel) >= 1 else model.means[s]
+        cen = sel[["centroid_x", "centroid_y", "centroid_z"]].to_numpy()
+        cen = cen - cen.mean(axis=0)
+        sm, sd, _ = set_spacing_m(cen, mean, min_gap_m=merge_dist)
+        dip, dd = normal2dip_dipdir(mean)
+        rows.append(
+            {
+                "set_id": s,
+                "dip_direction": dd[0],
+                "dip": dip[0],
+                "fisher_k": fs.k,
+                "alpha95_deg": fs.alpha95_deg,
+                "n_planes": len(sel),
+                "n_points": int(sel["n_points"].sum()),
+                "spacing_mean_m": sm,
+                "spacing_std_m": sd,
+                "frequency_per_m": 1.0 / sm if sm > 0 else np.nan,
+                "rqd_pct": np.nan,
+            }
+        )
+    if not rows:
+        return _empty_frame(SET_COLUMNS)
+    return pd.DataFrame(rows).astype(SET_COLUMNS)[list(SET_COLUMNS)]

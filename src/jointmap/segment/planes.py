@@ -1,0 +1,357 @@
+"""Plane primitives: least-squares and MSAC fits, connected exposures, growth, merging.
+
+Frame: x = East, y = North, z = Up, metres (local origin). A plane is (n, d) with unit
+upward normal n and n . x + d = 0.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from jointmap.params.orientation import orient_upward
+
+__all__ = [
+    "PlaneFit",
+    "fit_plane_lsq",
+    "fit_plane_msac",
+    "connected_exposures",
+    "grow_labels",
+    "adjacent_pairs",
+    "moments_fit",
+]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PlaneFit:
+    """A fitted plane n . x + d = 0.
+
+    Attributes
+    ----------
+    normal : (3,) ndarray
+        Unit normal, upward.
+    d : float
+        Offset, metres.
+    centroid_m : (3,) ndarray
+        Centroid of the fitted points.
+    rms_m : float
+        RMS point-to-plane residual of the fitted points.
+    inliers : (N,) bool ndarray
+        Points used in the final fit.
+    """
+
+    normal: np.ndarray
+    d: float
+    centroid_m: np.ndarray
+    rms_m: float
+    inliers: np.ndarray
+
+
+def fit_plane_lsq(xyz_m: np.ndarray) -> PlaneFit | None:
+    """Total-least-squares plane (orthogonal regression).
+
+    Parameters
+    ----------
+    xyz_m : (N, 3) float64 ndarray
+
+    Returns
+    -------
+    PlaneFit or None
+        None when fewer than 3 points or the points are collinear / coincident.
+
+    Notes
+    -----
+    The normal is the eigenvector of the smallest eigenvalue of the covariance of the
+    centred points; rms = sqrt(lambda3) (Pearson 1901).
+    """
+    xyz_m = np.asarray(xyz_m, dtype=np.float64)
+    if len(xyz_m) < 3:
+        return None
+    c = xyz_m.mean(axis=0)
+    q = xyz_m - c
+    w, v = np.linalg.eigh(q.T @ q / len(q))
+    if not w[1] > 1e-12 * max(w[2], 1e-300):
+        return None
+    n = orient_upward(v[:, 0])[0]
+    return PlaneFit(n, float(-n @ c), c, float(np.sqrt(max(w[0], 0.0))), np.ones(len(q), bool))
+
+
+def fit_plane_msac(
+    xyz_m: np.ndarray,
+    *,
+    threshold_m: float,
+    n_trials: int = 200,
+    max_score_points: int = 4000,
+    rng: np.random.Generator | int | None = 0,
+) -> PlaneFit | None:
+    """MSAC plane hypothesis, then least-squares refinement on its inliers.
+
+    Parameters
+    ----------
+    xyz_m : (N, 3) float64 ndarray
+    threshold_m : float
+        Inlier distance, metres (> 0).
+    n_trials : int
+        Random minimal samples (3 points). With inlier ratio e, N >= log(1 - p) /
+        log(1 - e^3): 200 trials give p > 0.999 for e >= 0.33.
+    max_score_points : int
+        Hypotheses are scored on a random subset of this size (speed).
+    rng : Generator or int, optional
+
+    Returns
+    -------
+    PlaneFit or None
+        None if no non-degenerate hypothesis or fewer than 3 inliers.
+
+    Notes
+    -----
+    MSAC cost: sum_i min(r_i^2, t^2) (Torr & Zisserman 2000), evaluated for all
+    hypotheses at once as an (H, n) matrix.
+
+    References
+    ----------
+    .. [1] Torr, P. H. S., Zisserman, A. (2000). MLESAC: a new robust estimator.
+       CVIU 78(1), 138-156. :DOI:`10.1006/cviu.1999.0832`
+    .. [2] Fischler, M. A., Bolles, R. C. (1981). Random sample consensus.
+       Commun. ACM 24(6), 381-395. :DOI:`10.1145/358669.358692`
+    """
+    if not threshold_m > 0:
+        raise ValueError(f"threshold_m must be > 0, got {threshold_m}")
+    xyz_m = np.asarray(xyz_m, dtype=np.float64)
+    n_pts = len(xyz_m)
+    if n_pts < 3:
+        return None
+    rng = np.random.default_rng(rng)
+    score_pts = xyz_m
+    if n_pts > max_score_points:
+        score_pts = xyz_m[rng.choice(n_pts, max_score_points, replace=False)]
+    s = rng.integers(0, n_pts, size=(n_trials, 3))
+    a, b, c = xyz_m[s[:, 0]], xyz_m[s[:, 1]], xyz_m[s[:, 2]]
+    nrm = np.cross(b - a, c - a)
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = ln > 1e-12
+    if not ok.any():
+        return None
+    nrm = nrm[ok] / ln[ok, None]
+    d = -np.sum(nrm * a[ok], axis=1)
+    r = np.abs(score_pts @ nrm.T + d)
+    cost = np.minimum(r * r, threshold_m**2).sum(axis=0)
+    best = int(np.argmin(cost))
+    inl = np.abs(xyz_m @ nrm[best] + d[best]) <= threshold_m
+    if inl.sum() < 3:
+        return None
+    fit = fit_plane_lsq(xyz_m[inl])
+    if fit is None:
+        return None
+    inl = np.abs(xyz_m @ fit.normal + fit.d) <= threshold_m
+    fit2 = fit_plane_lsq(xyz_m[inl]) if inl.sum() >= 3 else None
+    fit = fit2 or fit
+    return PlaneFit(fit.normal, fit.d, fit.centroid_m, fit.rms_m, inl)
+
+
+def connected_exposures(
+    xyz_m: np.ndarray,
+    normals: np.ndarray,
+    label: np.ndarray,
+    knn_idx: np.ndarray,
+    knn_dist_m: np.ndarray,
+    *,
+    radius_m: float,
+    max_angle_deg: float,
+    max_offset_m: float,
+) -> np.ndarray:
+    """Split labelled points into spatially connected, locally coplanar exposures.
+
+    Parameters
+    ----------
+    xyz_m : (M, 3) ndarray
+    normals : (M, 3) ndarray
+        Unit local normals.
+    label : (M,) int ndarray
+        Candidate group per point (e.g. set id); < -1 means "not eligible"; -1 is a group
+        of its own (planar points of no set).
+    knn_idx, knn_dist_m : (M, k) ndarrays
+        Neighbour graph (column 0 = self).
+    radius_m : float
+        Longest edge, metres.
+    max_angle_deg : float
+        Largest angle between the two local normals of an edge.
+    max_offset_m : float
+        Largest distance of a neighbour from the point's local tangent plane (cuts edges
+        across steps between parallel planes).
+
+    Returns
+    -------
+    (M,) int64 ndarray
+        Component id per point, -1 for ineligible points; components numbered 0..C-1.
+    """
+    m = len(xyz_m)
+    out = np.full(m, -1, dtype=np.int64)
+    elig = label >= -1
+    if m == 0 or not elig.any():
+        return out
+    cos_max = np.cos(np.radians(max_angle_deg))
+    rows, cols = [], []
+    chunk = 262144
+    for s in range(0, m, chunk):
+        e = min(s + chunk, m)
+        i = np.repeat(np.arange(s, e), knn_idx.shape[1] - 1)
+        j = knn_idx[s:e, 1:].ravel().astype(np.int64)
+        dd = knn_dist_m[s:e, 1:].ravel()
+        ok = elig[i] & elig[j] & (label[i] == label[j]) & (dd <= radius_m)
+        i, j = i[ok], j[ok]
+        ni, nj = normals[i], normals[j]
+        ok = np.abs(np.sum(ni * nj, axis=1)) >= cos_max
+        off = np.abs(np.sum(ni * (xyz_m[j] - xyz_m[i]), axis=1))
+        ok &= off <= max_offset_m
+        rows.append(i[ok])
+        cols.append(j[ok])
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    g = coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(m, m)).tocsr()
+    _, comp = connected_components(g, directed=False)
+    # Renumber over eligible points only.
+    _, out_e = np.unique(comp[elig], return_inverse=True)
+    out[elig] = out_e.ravel()
+    return out
+
+
+def grow_labels(
+    xyz_m: np.ndarray,
+    plane_of: np.ndarray,
+    plane_n: np.ndarray,
+    plane_d: np.ndarray,
+    band_m: np.ndarray,
+    knn_idx: np.ndarray,
+    knn_dist_m: np.ndarray,
+    *,
+    radius_m: float,
+    n_iter: int,
+    normals: np.ndarray | None = None,
+    max_angle_deg: float = 90.0,
+) -> np.ndarray:
+    """Region-grow plane labels into unlabelled neighbours within each plane's band.
+
+    Parameters
+    ----------
+    xyz_m : (M, 3) ndarray
+    plane_of : (M,) int ndarray
+        Plane per point, -1 unlabelled (only these change).
+    plane_n, plane_d, band_m : (P, 3), (P,), (P,) ndarrays
+        Plane equations and accepted point-to-plane distance, metres.
+    knn_idx, knn_dist_m : (M, k) ndarrays
+    radius_m : float
+        Longest growth step, metres.
+    n_iter : int
+        Growth rounds (each reaches one neighbour ring further).
+    normals : (M, 3) ndarray, optional
+        With ``max_angle_deg`` < 90, points whose local normal differs more from the plane
+        are not taken (their neighbourhood lies on another surface); rows that are NaN
+        (non-planar, edge points) skip this test.
+
+    Returns
+    -------
+    (M,) int64 ndarray
+        Updated labels; a point joins the nearest candidate plane.
+    """
+    lab = np.asarray(plane_of, dtype=np.int64).copy()
+    if len(plane_n) == 0:
+        return lab
+    cos_max = np.cos(np.radians(max_angle_deg))
+    for it in range(n_iter):
+        u = np.flatnonzero(lab < 0)
+        if len(u) == 0:
+            break
+        cand = lab[knn_idx[u, 1:]]
+        valid = (cand >= 0) & (knn_dist_m[u, 1:] <= radius_m)
+        rows = np.flatnonzero(valid.any(axis=1))
+        if len(rows) == 0:
+            break
+        u, cand, valid = u[rows], cand[rows], valid[rows]
+        cs = np.where(valid, cand, 0)
+        dist = np.abs(np.einsum("nkj,nj->nk", plane_n[cs], xyz_m[u]) + plane_d[cs])
+        valid &= dist <= band_m[cs]
+        if normals is not None and max_angle_deg < 90:
+            nu_ = normals[u]
+            ca = np.abs(np.einsum("nkj,nj->nk", plane_n[cs], np.nan_to_num(nu_)))
+            # NaN normal (edge / non-planar point): no angle test.
+            valid &= (ca >= cos_max) | ~np.isfinite(nu_[:, :1])
+        dist = np.where(valid, dist, np.inf)
+        best = np.argmin(dist, axis=1)
+        ok = np.isfinite(dist[np.arange(len(u)), best])
+        if not ok.any():
+            break
+        lab[u[ok]] = cs[np.arange(len(u)), best][ok]
+        logger.debug("grow round %d: %d points joined", it, int(ok.sum()))
+    return lab
+
+
+def adjacent_pairs(
+    label: np.ndarray, knn_idx: np.ndarray, knn_dist_m: np.ndarray, *, radius_m: float
+) -> np.ndarray:
+    """Unique pairs (a, b), a < b, of labels that touch through a neighbour edge.
+
+    Returns
+    -------
+    (E, 2) int64 ndarray
+    """
+    la = np.repeat(label, knn_idx.shape[1] - 1)
+    lb = label[knn_idx[:, 1:]].ravel()
+    ok = (la >= 0) & (lb >= 0) & (la != lb) & (knn_dist_m[:, 1:].ravel() <= radius_m)
+    if not ok.any():
+        return np.empty((0, 2), np.int64)
+    a, b = la[ok], lb[ok]
+    p = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)
+    return np.unique(p, axis=0)
+
+
+def moments_fit(
+    xyz_m: np.ndarray, label: np.ndarray, n_labels: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares planes of many labelled groups at once from first/second moments.
+
+    Parameters
+    ----------
+    xyz_m : (N, 3) ndarray
+    label : (N,) int ndarray
+        Group per point, -1 ignored.
+    n_labels : int
+
+    Returns
+    -------
+    normals : (P, 3) ndarray
+        Upward unit normals (NaN for groups with < 3 points or degenerate).
+    d : (P,) ndarray
+    centroid : (P, 3) ndarray
+    rms_m : (P,) ndarray
+        sqrt(lambda3), the RMS residual.
+    count : (P,) ndarray
+    """
+    sel = label >= 0
+    lab = label[sel]
+    p = xyz_m[sel]
+    cnt = np.bincount(lab, minlength=n_labels).astype(np.float64)
+    safe = np.maximum(cnt, 1)
+    cen = np.stack([np.bincount(lab, p[:, a], n_labels) / safe for a in range(3)], axis=1)
+    q = p - cen[lab]
+    cov = np.empty((n_labels, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            v = np.bincount(lab, q[:, a] * q[:, b], n_labels) / safe
+            cov[:, a, b] = v
+            cov[:, b, a] = v
+    w, vec = np.linalg.eigh(cov)
+    nrm = vec[:, :, 0]
+    bad = (cnt < 3) | ~(w[:, 1] > 1e-12 * np.maximum(w[:, 2], 1e-300))
+    nrm = orient_upward(nrm)
+    nrm[bad] = np.nan
+    d = -np.sum(nrm * cen, axis=1)
+    rms = np.sqrt(np.clip(w[:, 0], 0, None))
+    rms[bad] = np.nan
+    return nrm, d, cen, rms, cnt

@@ -1,0 +1,215 @@
+"""Discontinuity sets: density peaks of axial normals on the unit sphere.
+
+Frame: x = East, y = North, z = Up. Normals are axial; every search is done on the
+doubled set {n, -n} so that sets of (sub)vertical planes, whose upward normals split
+across the horizon, are found as one cluster.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from jointmap.params.orientation import orient_upward
+
+__all__ = ["SetModel", "find_sets", "assign_sets"]
+
+logger = logging.getLogger(__name__)
+
+
+def _chord(deg: float) -> float:
+    return 2.0 * np.sin(np.radians(deg) / 2.0)
+
+
+def _fibonacci_hemisphere(step_deg: float) -> np.ndarray:
+    n_full = int(np.ceil(4.0 * np.pi / np.radians(step_deg) ** 2))
+    i = np.arange(n_full) + 0.5
+    z = 1.0 - 2.0 * i / n_full
+    r = np.sqrt(1.0 - z**2)
+    phi = np.pi * (1.0 + 5**0.5) * i
+    g = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    return g[g[:, 2] >= 0]
+
+
+def _axial_mean(u: np.ndarray) -> np.ndarray:
+    t = u.T @ u
+    return np.linalg.eigh(t)[1][:, -1]
+
+
+@dataclass(frozen=True)
+class SetModel:
+    """Orientation sets found in a normal field.
+
+    Attributes
+    ----------
+    means : (S, 3) ndarray
+        Unit mean normals, upward, sorted by decreasing support.
+    share : (S,) ndarray
+        Fraction of the sampled normals within ``assign_max_deg`` of each mean.
+    peak_density : (S,) ndarray
+        Normals per cone of ``kde_cone_deg`` at the mode, as a fraction of the sample.
+    """
+
+    means: np.ndarray
+    share: np.ndarray
+    peak_density: np.ndarray
+
+
+def find_sets(
+    normals: np.ndarray,
+    *,
+    kde_cone_deg: float = 4.0,
+    peak_separation_deg: float = 12.0,
+    min_set_share: float = 0.02,
+    assign_max_deg: float = 20.0,
+    max_sets: int = 12,
+    max_samples: int = 150_000,
+    rng: np.random.Generator | int | None = 0,
+) -> SetModel:
+    """Find orientation sets as density peaks of axial normals (number found automatically).
+
+    Parameters
+    ----------
+    normals : (M, 3) ndarray
+        Unit normals of planar points (NaN rows are ignored).
+    kde_cone_deg : float
+        Half-angle of the counting cone (a flat kernel density estimate), degrees.
+    peak_separation_deg : float
+        A peak must be the densest node within this angle; modes closer than it after the
+        mean shift are merged. Sets closer than this are not separated.
+    min_set_share : float
+        A peak needs at least this fraction of the normals in its cone, and a set at least
+        this fraction within ``assign_max_deg`` (shares in [0, 1]).
+    assign_max_deg : float
+        Radius of the mean-shift window and of the share count, degrees.
+    max_sets : int
+        At most this many sets (the densest are kept).
+    max_samples : int
+        Random subsample used for the density (speed).
+    rng : Generator or int, optional
+        Seed of the subsample.
+
+    Returns
+    -------
+    SetModel
+        Possibly with zero sets.
+
+    Notes
+    -----
+    As the Discontinuity Set Extractor (Riquelme et al. 2014) this finds poles' density
+    peaks instead of running DBSCAN on millions of normals: the density at nodes of a
+    Fibonacci grid (step kde_cone_deg / 2) is the count of normals within the cone; local
+    maxima above ``min_set_share`` seed an axial mean shift (mean of the normals within
+    ``assign_max_deg / 2`` of the mode, principal eigenvector of the orientation tensor),
+    iterated to convergence.
+
+    References
+    ----------
+    .. [1] Riquelme, A. J. et al. (2014). A new approach for semi-automatic rock mass
+       joints recognition from 3D point clouds. Comput. Geosci. 68, 38-52.
+       :DOI:`10.1016/j.cageo.2014.03.014`
+    .. [2] Ester, M. et al. (1996). A density-based algorithm for discovering clusters.
+       KDD-96, 226-231.
+    """
+    n = np.asarray(normals, dtype=np.float64)
+    if n.ndim != 2 or n.shape[1] != 3:
+        raise ValueError(f"normals must have shape (M, 3), got {n.shape}")
+    if not 0 < min_set_share < 1:
+        raise ValueError(f"min_set_share must be in (0, 1), got {min_set_share}")
+    n = n[np.isfinite(n).all(axis=1)]
+    empty = SetModel(np.empty((0, 3)), np.empty(0), np.empty(0))
+    if len(n) < 10:
+        logger.info("find_sets: %d valid normals, no sets", len(n))
+        return empty
+    rng = np.random.default_rng(rng)
+    if len(n) > max_samples:
+        n = n[rng.choice(len(n), max_samples, replace=False)]
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    m = len(n)
+    dbl = np.concatenate([n, -n])
+    tree = cKDTree(dbl)
+    grid = _fibonacci_hemisphere(kde_cone_deg / 2.0)
+    dens = tree.query_ball_point(grid, _chord(kde_cone_deg), return_length=True) / m
+    # Local maxima over the doubled grid (so the horizon does not cut a neighbourhood).
+    gtree = cKDTree(np.concatenate([grid, -grid]))
+    dens2 = np.concatenate([dens, dens])
+    nb = gtree.query_ball_point(grid, _chord(peak_separation_deg))
+    is_peak = np.array([dens[i] >= dens2[j].max() for i, j in enumerate(nb)])
+    is_peak &= dens >= min_set_share
+    cand = np.flatnonzero(is_peak)
+    cand = cand[np.argsort(-dens[cand])]
+    modes: list[np.ndarray] = []
+    ms_r = _chord(assign_max_deg / 2.0)
+    for c in cand:
+        mode = grid[c]
+        for _ in range(30):
+            sel = dbl[tree.query_ball_point(mode, ms_r)]
+            if len(sel) < 3:
+                break
+            new = _axial_mean(sel)
+            new = new if new @ mode >= 0 else -new
+            moved = np.degrees(np.arccos(np.clip(new @ mode, -1, 1)))
+            mode = new
+            if moved < 0.01:
+                break
+        mode = orient_upward(mode)[0]
+        if all(
+            np.degrees(np.arccos(min(abs(mode @ q), 1.0))) >= peak_separation_deg for q in modes
+        ):
+            modes.append(mode)
+    if not modes:
+        logger.info("find_sets: no density peak above %.3f of %d normals", min_set_share, m)
+        return empty
+    means = np.array(modes)
+    cos_max = np.cos(np.radians(assign_max_deg))
+    lab = _nearest(n, means, cos_max)
+    share = np.bincount(lab[lab >= 0], minlength=len(means)) / m
+    pk = tree.query_ball_point(means, _chord(kde_cone_deg), return_length=True) / m
+    keep = share >= min_set_share
+    means, share, pk = means[keep], share[keep], pk[keep]
+    order = np.argsort(-share)[:max_sets]
+    means, share, pk = means[order], share[order], pk[order]
+    logger.info(
+        "find_sets: %d normals sampled, %d peaks, %d sets (cone %.1f deg, min share %.3f)",
+        m,
+        len(cand),
+        len(means),
+        kde_cone_deg,
+        min_set_share,
+    )
+    return SetModel(means, share, pk)
+
+
+def _nearest(n: np.ndarray, means: np.ndarray, cos_max: float) -> np.ndarray:
+    c = np.abs(n @ means.T)
+    lab = np.argmax(c, axis=1)
+    best = c[np.arange(len(n)), lab]
+    return np.where(best >= cos_max, lab, -1).astype(np.int64)
+
+
+def assign_sets(normals: np.ndarray, means: np.ndarray, *, assign_max_deg: float) -> np.ndarray:
+    """Label each normal with its nearest set mean (axial angle), -1 beyond the limit.
+
+    Parameters
+    ----------
+    normals : (M, 3) ndarray
+        Unit normals; NaN rows get -1.
+    means : (S, 3) ndarray
+        Set mean normals.
+    assign_max_deg : float
+        Largest accepted angle between a normal and its set's mean, degrees.
+
+    Returns
+    -------
+    (M,) int16 ndarray
+    """
+    n = np.asarray(normals, dtype=np.float64)
+    out = np.full(len(n), -1, dtype=np.int16)
+    if len(means) == 0 or len(n) == 0:
+        return out
+    fin = np.isfinite(n).all(axis=1)
+    out[fin] = _nearest(n[fin], np.asarray(means, float), np.cos(np.radians(assign_max_deg)))
+    return out

@@ -1,0 +1,101 @@
+"""Plane matching and accuracy metrics against hand-computed values."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from jointmap.evaluate import angle_diff_deg, evaluate_segmentation, match_planes
+
+
+def test_match_planes_greedy_iou():
+    # truth: facet 0 = points 0-9, facet 1 = points 10-19; prediction: plane 7 = 0-7,
+    # plane 8 = 8-19 (covers facet 1 plus 2 points of facet 0), plane 9 = nothing of truth.
+    truth = np.array([0] * 10 + [1] * 10 + [-1] * 5)
+    pred = np.array([7] * 8 + [8] * 12 + [9] * 5)
+    m = match_planes(truth, pred)
+    got = dict(zip(m.facet_id.tolist(), m.plane_id.tolist(), strict=True))
+    assert got == {0: 7, 1: 8}
+    # IoU(0,7) = 8 / (10 + 8 - 8) = 0.8 ; IoU(1,8) = 10 / (10 + 12 - 10) = 10/12
+    np.testing.assert_allclose(sorted(m.iou), [0.8, 10 / 12])
+
+
+def test_match_is_one_to_one_and_thresholded():
+    # One plane covering two facets equally: IoU 1/2 each (>= 0.5) but only one may match.
+    truth = np.array([0] * 10 + [1] * 10)
+    pred = np.array([5] * 20)
+    m = match_planes(truth, pred)
+    assert len(m.plane_id) == 1 and m.iou[0] == pytest.approx(0.5)
+    m = match_planes(truth, pred, min_iou=0.6)
+    assert len(m.plane_id) == 0
+
+
+def test_angle_diff_wraps():
+    np.testing.assert_allclose(
+        angle_diff_deg([359.0, 1.0, 90.0], [1.0, 359.0, 270.0]), [-2, 2, -180]
+    )
+
+
+def _tables():
+    truth_f = pd.DataFrame(
+        {
+            "facet_id": [0, 1],
+            "dip": [60.0, 30.0],
+            "dip_direction": [359.0, 120.0],
+            "nx": [0.0, 0.0],
+            "ny": [0.0, 0.0],
+            "nz": [1.0, 1.0],
+            "trace_length_m": [4.0, 2.0],
+            "jrc": [10.0, 6.0],
+            "aperture_mm": [5.0, math.nan],
+        }
+    )
+    pred_p = pd.DataFrame(
+        {
+            "plane_id": [3, 4],
+            "dip": [61.0, 30.0],
+            "dip_direction": [1.0, 117.0],
+            "nx": [0.0, 0.0],
+            "ny": [0.0, 0.0],
+            "nz": [1.0, 1.0],
+            "trace_length_m": [4.4, 2.0],
+            "jrc": [12.0, 6.0],
+            "aperture_mm": [6.0, 3.0],
+        }
+    )
+    return truth_f, pred_p
+
+
+def test_evaluate_segmentation_hand_values():
+    truth = np.array([0] * 300 + [1] * 300 + [-1] * 300)
+    pred = np.array([3] * 300 + [4] * 300 + [5] * 250 + [-1] * 50)
+    tf, pp = _tables()
+    ts = pd.DataFrame(
+        {"set_id": [0], "dip": [60.0], "dip_direction": [0.0], "spacing_mean_m": [2.0]}
+    )
+    ps = pd.DataFrame(
+        {"set_id": [9], "dip": [62.0], "dip_direction": [0.0], "spacing_mean_m": [2.1]}
+    )
+    m = evaluate_segmentation(truth, pred, tf, pp, ts, ps, min_points=200)
+    assert m["recall"] == 1.0
+    assert m["precision"] == pytest.approx(2 / 3)  # plane 5 (250 points) matches nothing
+    assert m["mean_iou"] == 1.0
+    assert m["dip_rmse_deg"] == pytest.approx(math.sqrt((1 + 0) / 2))
+    assert m["dip_direction_rmse_deg"] == pytest.approx(math.sqrt((4 + 9) / 2))  # wrap 359->1
+    assert m["trace_length_rel_error"] == pytest.approx((0.1 + 0.0) / 2)
+    assert m["jrc_rmse"] == pytest.approx(math.sqrt(4 / 2))
+    assert m["aperture_rmse_mm"] == pytest.approx(1.0) and m["n_aperture_pairs"] == 1
+    assert m["spacing_rel_error"] == pytest.approx(0.05)
+    assert m["set_orientation_error_deg"] == pytest.approx(2.0)
+
+
+def test_evaluate_no_prediction_is_flagged_not_crashing():
+    truth = np.array([0] * 300)
+    tf, pp = _tables()
+    m = evaluate_segmentation(truth, np.full(300, -1), tf, pp.iloc[:0])
+    assert m["recall"] == 0.0
+    assert math.isnan(m["precision"]) and math.isnan(m["dip_rmse_deg"])
+    assert "no matches" in m["flags"]

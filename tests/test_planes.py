@@ -1,0 +1,185 @@
+"""End-to-end segmentation on clouds of known planes (segment_cloud)."""
+
+import numpy as np
+import pytest
+from _synth_planes import UTM, make_sets_cloud, match_planes, rectangle
+
+from jointmap.params.orientation import axial_angle_deg, normal2dip_dipdir
+from jointmap.segment import PLANE_COLUMNS, SET_COLUMNS, SegmentConfig, segment_cloud
+from jointmap.segment.planes import fit_plane_lsq, fit_plane_msac
+
+
+@pytest.fixture(scope="module")
+def three_sets():
+    t = make_sets_cloud(noise=0.002, seed=0)
+    return t, segment_cloud(t.xyz)
+
+
+def _dd_err(a, b):
+    return np.abs((np.asarray(a) - np.asarray(b) + 180) % 360 - 180)
+
+
+def test_three_sets_recovered(three_sets):
+    t, r = three_sets
+    assert r.flags["status"] == "ok" and not r.warnings
+    assert list(r.planes.columns) == list(PLANE_COLUMNS)
+    assert list(r.sets.columns) == list(SET_COLUMNS)
+    assert len(r.sets) == 3
+    iou, ids = match_planes(t.label, r.plane_id)
+    assert np.all(iou >= 0.95), iou
+    assert len(set(ids.tolist())) == len(ids)  # one plane per truth plane
+    assert len(r.planes) == len(ids)  # no false planes from the clutter
+    pl = r.planes.set_index("plane_id").loc[ids]
+    dip_t, dd_t = normal2dip_dipdir(t.normals)
+    assert np.abs(pl["dip"].to_numpy() - dip_t).max() < 0.3
+    assert _dd_err(pl["dip_direction"].to_numpy(), dd_t).max() < 0.6
+    # clutter stays unlabelled
+    assert (r.plane_id[t.label < 0] >= 0).mean() < 0.05
+    # centroids are in world (UTM) coordinates, d refers to world coordinates
+    c = pl[["centroid_x", "centroid_y", "centroid_z"]].to_numpy()
+    n = pl[["nx", "ny", "nz"]].to_numpy()
+    assert np.allclose(np.einsum("ij,ij->i", n, c) + pl["d"].to_numpy(), 0, atol=1e-6)
+    assert np.all(np.abs(c - UTM).max(axis=1) < 20)
+
+
+def test_set_spacing_and_rqd(three_sets):
+    t, r = three_sets
+    s = r.sets
+    assert np.all(s["n_planes"] == 3)
+    assert np.allclose(s["spacing_mean_m"], 0.4, rtol=0.03)
+    assert np.allclose(s["frequency_per_m"], 2.5, rtol=0.03)
+    lam = s["frequency_per_m"].sum()
+    assert np.allclose(s["rqd_pct"], 100 * np.exp(-0.1 * lam) * (0.1 * lam + 1))
+    assert np.all(s["fisher_k"] > 1000) and np.all(s["alpha95_deg"] < 1)
+
+
+def test_trace_length_of_rectangle(three_sets):
+    t, r = three_sets
+    diag = np.hypot(*t.size_m[0])
+    assert np.allclose(r.planes["trace_length_m"], diag, rtol=0.03)
+    assert np.allclose(r.planes["area_m2"], np.prod(t.size_m[0]), rtol=0.1)
+    assert np.all(r.planes["persistence"] > 0.85)
+
+
+def test_per_point_outputs(three_sets):
+    t, r = three_sets
+    n = len(t.xyz)
+    assert r.plane_id.shape == (n,) and r.plane_id.dtype == np.int32
+    assert r.set_id.dtype == np.int16 and r.roi_id.dtype == np.int32
+    assert r.normals.shape == (n, 3) and r.normals.dtype == np.float32
+    assert np.all(r.roi_id == -1)
+    lab = r.plane_id >= 0
+    assert np.all(r.set_id[lab] >= 0) and np.all(r.set_id[~lab] == -1)
+
+
+@pytest.mark.parametrize(
+    "dip,dd", [(0.0, 0.0), (90.0, 0.0), (90.0, 45.0), (45.0, 359.5), (30.0, 0.5), (65.0, 181.0)]
+)
+def test_single_orientation(dip, dd):
+    t = make_sets_cloud(
+        orientations=[(dip, dd)],
+        n_per_set=2,
+        clutter=300,
+        seed=2,
+        size=(1.0, 0.8),
+        point_spacing=0.025,
+    )
+    r = segment_cloud(t.xyz)
+    assert len(r.planes) == 2
+    nt = t.normals[0]
+    ang = axial_angle_deg(r.planes[["nx", "ny", "nz"]].to_numpy(), nt)
+    assert ang.max() < 0.3
+    if 0 < dip < 90:
+        assert _dd_err(r.planes["dip_direction"], dd).max() < 0.6
+    assert np.all(r.planes["nz"] >= 0) and np.all(r.planes["dip_direction"] < 360)
+
+
+def test_wavy_planes_stay_whole():
+    # 1 cm undulation over 1.2 m wavelength (normal swings +-3 deg), 3 mm noise
+    t = make_sets_cloud(
+        orientations=[(50, 80), (80, 300)],
+        n_per_set=2,
+        noise=0.003,
+        wavy=(0.01, 1.2),
+        size=(2.4, 1.0),
+        seed=4,
+        clutter=500,
+    )
+    r = segment_cloud(t.xyz)
+    iou, ids = match_planes(t.label, r.plane_id)
+    assert np.all(iou >= 0.93), iou
+    assert len(r.planes) == 4
+
+
+def test_roi_guided_same_path(three_sets):
+    t, _ = three_sets
+    rois = [np.flatnonzero(t.label == 0), np.flatnonzero((t.label == 4) | (t.label == 5))]
+    r = segment_cloud(t.xyz, rois=rois, config=SegmentConfig(min_set_share=0.05))
+    out = np.ones(len(t.xyz), bool)
+    out[np.concatenate(rois)] = False
+    assert np.all(r.plane_id[out] == -1) and np.all(r.roi_id[out] == -1)
+    assert len(r.planes) == 3
+    assert sorted(r.planes["roi_id"].tolist()) == [0, 1, 1]
+    assert np.all(r.roi_id[rois[0]] == 0)
+
+
+def test_roi_empty_and_bad_index(three_sets):
+    t, _ = three_sets
+    r = segment_cloud(t.xyz, rois=[np.array([], int), np.flatnonzero(t.label == 1)])
+    assert "empty_rois" in r.flags["reasons"] and r.flags["empty_rois"] == [0]
+    assert len(r.planes) == 1
+    r = segment_cloud(t.xyz, rois=[np.array([], int)])
+    assert r.empty and r.flags["status"] == "empty" and r.warnings
+    with pytest.raises(ValueError, match=r"rois\[0\]"):
+        segment_cloud(t.xyz, rois=[np.array([len(t.xyz)])])
+
+
+def _assert_empty_valid(r, code):
+    assert r.empty and r.flags["status"] == "empty", r.flags
+    assert code in r.flags["reasons"], r.flags["reasons"]
+    assert r.warnings
+    assert list(r.planes.columns) == list(PLANE_COLUMNS) and len(r.sets) == 0
+    assert np.all(r.plane_id == -1)
+
+
+def test_bad_inputs_do_not_crash():
+    rng = np.random.default_rng(0)
+    line = np.c_[np.linspace(0, 5, 3000), np.linspace(0, 2, 3000), np.zeros(3000)] + UTM
+    _assert_empty_valid(segment_cloud(line), "collinear")
+    dup = np.tile(UTM, (2000, 1))
+    _assert_empty_valid(segment_cloud(dup), "duplicated")
+    _assert_empty_valid(segment_cloud(rng.uniform(0, 1, (300, 3)) + UTM), "too_few_points")
+    _assert_empty_valid(segment_cloud(np.empty((0, 3))), "too_few_points")
+    nan = np.full((2000, 3), np.nan)
+    _assert_empty_valid(segment_cloud(nan), "too_few_points")
+    # a volume of random points: no planar surfaces
+    blob = rng.uniform(0, 1, (20000, 3)) + UTM
+    r = segment_cloud(blob)
+    assert r.empty and r.flags["status"] == "empty" and r.warnings
+    with pytest.raises(ValueError, match="xyz"):
+        segment_cloud(np.zeros((10, 2)))
+    with pytest.raises(ValueError, match="min_set_share"):
+        SegmentConfig(min_set_share=0)
+
+
+def test_nan_rows_are_flagged_not_fatal():
+    rng = np.random.default_rng(1)
+    pts, _ = rectangle(rng, 30, 40, [0, 0, 0], size=(1.0, 1.0), spacing=0.02)
+    xyz = pts + UTM
+    xyz[::50] = np.nan
+    r = segment_cloud(xyz)
+    assert "nonfinite_points" in r.flags["reasons"] and r.flags["status"] == "ok"
+    assert len(r.planes) == 1 and np.all(r.plane_id[::50] == -1)
+    assert np.all(np.isnan(r.normals[::50]))
+
+
+def test_fit_primitives():
+    rng = np.random.default_rng(0)
+    pts, n = rectangle(rng, 20, 300, [1, 2, 3], size=(1, 1), spacing=0.02, noise=0.001)
+    out = rng.uniform(-1, 1, (1000, 3)) + [1, 2, 3]
+    f = fit_plane_msac(np.concatenate([pts, out]), threshold_m=0.004, rng=0)
+    assert axial_angle_deg(f.normal, n)[0] < 0.2 and f.inliers[: len(pts)].mean() > 0.99
+    assert fit_plane_lsq(np.zeros((5, 3))) is None
+    assert fit_plane_msac(np.zeros((2, 3)), threshold_m=0.1) is None
+    with pytest.raises(ValueError, match="threshold_m"):
+        fit_plane_msac(pts, threshold_m=0)
