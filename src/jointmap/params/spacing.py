@@ -7,7 +7,26 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["set_spacing_m", "rqd_priest_hudson"]
+__all__ = ["set_positions_m", "set_spacing_m", "rqd_priest_hudson"]
+
+
+def set_positions_m(
+    centroids_m: np.ndarray, set_normal: np.ndarray, *, min_gap_m: float = 0.0
+) -> np.ndarray:
+    """Sorted positions of a set's discontinuities along the set normal, metres.
+
+    t_i = n . c_i of the plane centroids, sorted; positions closer than ``min_gap_m`` are
+    one discontinuity (coplanar fragments) and are averaged. Adjacent differences are the
+    set's spacings (see :func:`set_spacing_m`).
+    """
+    c = np.asarray(centroids_m, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(set_normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    t = np.sort(c @ n)
+    if len(t) == 0:
+        return t
+    groups = np.concatenate([[0], np.cumsum(np.diff(t) > min_gap_m)])
+    return np.bincount(groups, t) / np.bincount(groups)
 
 
 def set_spacing_m(
@@ -34,14 +53,7 @@ def set_spacing_m(
         distinct positions (std NaN with fewer than two gaps).
     n_gaps : int
     """
-    c = np.asarray(centroids_m, dtype=np.float64).reshape(-1, 3)
-    n = np.asarray(set_normal, dtype=np.float64)
-    n = n / np.linalg.norm(n)
-    t = np.sort(c @ n)
-    if len(t) == 0:
-        return float("nan"), float("nan"), 0
-    groups = np.concatenate([[0], np.cumsum(np.diff(t) > min_gap_m)])
-    pos = np.bincount(groups, t) / np.bincount(groups)
+    pos = set_positions_m(centroids_m, set_normal, min_gap_m=min_gap_m)
     gaps = np.diff(pos)
     if len(gaps) == 0:
         return float("nan"), float("nan"), 0

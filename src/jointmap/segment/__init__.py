@@ -10,6 +10,14 @@ from jointmap.segment.pipeline import (
     SegmentConfig,
     SegmentResult,
     segment_cloud,
+    set_table,
 )
 
-__all__ = ["PLANE_COLUMNS", "SET_COLUMNS", "SegmentConfig", "SegmentResult", "segment_cloud"]
+__all__ = [
+    "PLANE_COLUMNS",
+    "SET_COLUMNS",
+    "SegmentConfig",
+    "SegmentResult",
+    "segment_cloud",
+    "set_table",
+]

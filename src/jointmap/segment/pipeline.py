@@ -652,21 +652,17 @@ def segment_cloud(
     )
     # ---- 5. per-plane parameters ----------------------------------------------------------
     planes = _plane_table(p, lab, pn, pd_, cen, rms, cntp, psets, roi_id[act], origin, sp, cfg)
-    sets = _set_table(
-        planes,
-        model,
-        cfg,
-        merge_dist=max(2.0 * float(np.median(band_f)), 2.0 * sp)
+    merge_dist = (
+        max(2.0 * float(np.median(band_f)), 2.0 * sp)
         if cfg.merge_distance_m is None
-        else cfg.merge_distance_m,
+        else cfg.merge_distance_m
     )
-    total_freq = float(np.nansum(sets["frequency_per_m"])) if len(sets) else float("nan")
-    flags["total_frequency_per_m"] = total_freq
-    flags["rqd_total_pct"] = (
-        float(rqd_priest_hudson(total_freq)[0]) if total_freq > 0 else float("nan")
+    flags["merge_distance_m"] = float(merge_dist)
+    sets = set_table(planes, min_gap_m=merge_dist)
+    flags["total_frequency_per_m"] = (
+        float(np.nansum(sets["frequency_per_m"])) if len(sets) else float("nan")
     )
-    if len(sets):
-        sets["rqd_pct"] = flags["rqd_total_pct"]
+    flags["rqd_total_pct"] = float(sets["rqd_pct"].iloc[0]) if len(sets) else float("nan")
     return finish(planes, sets)
 
 
@@ -749,17 +745,25 @@ def _plane_table(p, lab, pn, pd_, cen, rms, cntp, psets, roi_act, origin, sp, cf
     return df.astype(PLANE_COLUMNS)[list(PLANE_COLUMNS)]
 
 
-def _set_table(planes: pd.DataFrame, model, cfg: SegmentConfig, merge_dist: float):
+def set_table(planes: pd.DataFrame, *, min_gap_m: float) -> pd.DataFrame:
+    """Per-set statistics from a plane table (DESIGN.md sets.parquet + frequency, RQD).
+
+    Fisher mean, K and alpha95 of the set's plane normals (Fisher 1953); spacing = mean
+    normal distance between adjacent planes (:func:`jointmap.params.spacing.set_spacing_m`,
+    positions closer than ``min_gap_m`` are one discontinuity); frequency = 1 / spacing;
+    ``rqd_pct`` from the total frequency of all sets (Priest & Hudson 1976), the same on
+    every row.
+    """
     rows = []
     ids = sorted(s for s in planes["set_id"].unique() if s >= 0)
     for s in ids:
         sel = planes[planes["set_id"] == s]
         nrm = sel[["nx", "ny", "nz"]].to_numpy()
         fs = fisher_stats(nrm)
-        mean = fs.mean_normal if len(sel) >= 1 else model.means[s]
+        mean = fs.mean_normal
         cen = sel[["centroid_x", "centroid_y", "centroid_z"]].to_numpy()
         cen = cen - cen.mean(axis=0)
-        sm, sd, _ = set_spacing_m(cen, mean, min_gap_m=merge_dist)
+        sm, sd, _ = set_spacing_m(cen, mean, min_gap_m=min_gap_m)
         dip, dd = normal2dip_dipdir(mean)
         rows.append(
             {
@@ -778,4 +782,7 @@ def _set_table(planes: pd.DataFrame, model, cfg: SegmentConfig, merge_dist: floa
         )
     if not rows:
         return _empty_frame(SET_COLUMNS)
-    return pd.DataFrame(rows).astype(SET_COLUMNS)[list(SET_COLUMNS)]
+    out = pd.DataFrame(rows)
+    total = float(np.nansum(out["frequency_per_m"]))
+    out["rqd_pct"] = float(rqd_priest_hudson(total)[0]) if total > 0 else np.nan
+    return out.astype(SET_COLUMNS)[list(SET_COLUMNS)]

@@ -1,0 +1,101 @@
+"""Stereonet and rose figures: element counts, SVG and PNG output, atomic writes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from jointmap.analysis.stereonet import plot_rose, plot_stereonet, save_figure
+
+
+def _planes(n_per_set=10, n_free=5, seed=0):
+    rng = np.random.default_rng(seed)
+    means = [(72, 285), (45, 156), (12, 30)]
+    rows = []
+    for sid, (dip, dd) in enumerate(means):
+        for _ in range(n_per_set):
+            rows.append((sid, np.clip(rng.normal(dip, 3), 0, 90), rng.normal(dd, 4) % 360))
+    for _ in range(n_free):
+        rows.append((-1, rng.uniform(0, 90), rng.uniform(0, 360)))
+    df = pd.DataFrame(rows, columns=["set_id", "dip", "dip_direction"])
+    df.insert(0, "plane_id", np.arange(len(df)))
+    return df
+
+
+SETS = pd.DataFrame(
+    {
+        "set_id": [0, 1, 2],
+        "dip": [72.0, 45.0, 12.0],
+        "dip_direction": [285.0, 156.0, 30.0],
+        "alpha95_deg": [2.0, 3.0, 4.0],
+    }
+)
+
+
+def _net(fig):
+    return next(a for a in fig.axes if hasattr(a, "pole"))
+
+
+def _n_poles(fig):
+    ax = _net(fig)
+    return sum(
+        len(line.get_xdata())
+        for line in ax.get_lines()
+        if (line.get_gid() or "").startswith("poles-set-")
+    )
+
+
+def test_stereonet_svg_and_png(tmp_path):
+    planes = _planes()
+    fig = plot_stereonet(
+        planes,
+        SETS,
+        slope_dip=65,
+        slope_dip_direction=200,
+        friction_angle=32,
+        intersections=pd.DataFrame({"trend": [206.8], "plunge": [32.3]}),
+    )
+    assert _n_poles(fig) == 35
+    gids = {a.get_gid() for a in _net(fig).get_children()}
+    for gid in (
+        "slope-face",
+        "friction-cone",
+        "daylight-envelope",
+        "lateral-limit",
+        "set-plane-0",
+        "alpha95-2",
+        "intersections",
+        "density",
+    ):
+        assert gid in gids, gid
+    svg = save_figure(fig, tmp_path / "stereonet.svg")
+    png = save_figure(fig, tmp_path / "stereonet.png")
+    text = svg.read_text()
+    assert text.lstrip().startswith("<?xml") and 'id="poles-set-0"' in text
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["stereonet.png", "stereonet.svg"]
+
+
+def test_stereonet_nan_and_empty(tmp_path):
+    planes = _planes()
+    planes.loc[3, "dip"] = np.nan
+    assert _n_poles(plot_stereonet(planes)) == 34
+    fig = plot_stereonet(planes.iloc[:0], slope_dip=60, slope_dip_direction=0, friction_angle=30)
+    assert _n_poles(fig) == 0
+    assert save_figure(fig, tmp_path / "empty.png").stat().st_size > 0
+    with pytest.raises(ValueError, match="suffix|end in"):
+        save_figure(fig, tmp_path / "x.jpg2")
+
+
+def test_rose_is_bidirectional(tmp_path):
+    planes = _planes()
+    fig = plot_rose(planes, bin_width_deg=10)
+    bars = [p for p in fig.axes[0].patches if p.get_gid() == "rose"]
+    assert len(bars) == 36
+    heights = np.array([b.get_height() for b in bars])
+    assert heights.sum() == 2 * len(planes)
+    np.testing.assert_array_equal(heights[:18], heights[18:])
+    save_figure(fig, tmp_path / "rose.svg")
+    with pytest.raises(ValueError, match="bin_width_deg"):
+        plot_rose(planes, bin_width_deg=7)
