@@ -10,6 +10,9 @@ configfile: os.path.join(workflow.basedir, "config", "config.yaml")
 
 include: "rules/common.smk"
 include: "rules/ingest.smk"
+include: "rules/segment.smk"
+include: "rules/analyse.smk"
+include: "rules/evaluate.smk"
 
 
 rule all:

@@ -46,4 +46,207 @@ properties:
         maximum: 100
         default: 3.0
         description: standard deviations above the mean kNN distance that flag a point
+  segment:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      voxel_spacings:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 50
+        default: 2.0
+        description: working voxel edge / median spacing
+      max_working_points:
+        type: integer
+        minimum: 10000
+        maximum: 100000000
+        default: 1500000
+        description: largest working set
+      normal_radius_spacings:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 100
+        default: 6.0
+        description: PCA radius / median spacing
+      curvature_max:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 0.33
+        default: 0.02
+        description: planarity threshold (change of curvature)
+      kde_cone_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 45
+        default: 4.0
+        description: pole density cone (deg)
+      peak_separation_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 90
+        default: 12.0
+        description: merge set peaks closer than this (deg)
+      min_set_share:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.02
+        description: smallest share of planar points per set
+      assign_max_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 90
+        default: 20.0
+        description: largest normal-to-set angle (deg)
+      max_sets:
+        type: integer
+        minimum: 1
+        maximum: 100
+        default: 12
+        description: most sets
+      unset_planes:
+        type: boolean
+        default: true
+        description: planes from unset planar points
+      edge_angle_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 90
+        default: 10.0
+        description: largest neighbour normal angle (deg)
+      connect_spacings:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 50
+        default: 2.5
+        description: longest graph edge / voxel
+      ransac_distance_m:
+        type: [number, "null"]
+        exclusiveMinimum: 0
+        maximum: 10
+        default: null
+        description: MSAC inlier distance (m), null = adaptive
+      ransac_trials:
+        type: integer
+        minimum: 1
+        maximum: 100000
+        default: 200
+        description: MSAC hypotheses
+      band_sigma:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 20
+        default: 3.0
+        description: membership band in robust sigmas
+      band_max_spacings:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1000
+        default: 10.0
+        description: band upper bound / spacing
+      merge_angle_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 45
+        default: 8.0
+        description: merge angle (deg)
+      merge_distance_m:
+        type: [number, "null"]
+        exclusiveMinimum: 0
+        maximum: 100
+        default: null
+        description: coplanarity tolerance (m), null = adaptive
+      min_plane_points:
+        type: integer
+        minimum: 3
+        maximum: 100000000
+        default: 200
+        description: smallest plane
+      min_points:
+        type: integer
+        minimum: 3
+        maximum: 100000000
+        default: 500
+        description: smallest cloud
+      roughness_step_spacings:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 100
+        default: 2.0
+        description: Z2 step / spacing
+      roughness_window_m:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 10
+        default: 0.1
+        description: roughness window (m)
+      area_cell_spacings:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 100
+        default: 2.5
+        description: area raster cell / spacing
+      aperture_max_m:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 10
+        default: 0.03
+        description: largest aperture (m)
+      aperture_angle_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 45
+        default: 3.0
+        description: wall parallelism (deg)
+  analyse:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      lateral_limit_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 90
+        default: 20.0
+        description: kinematic lateral limit (deg)
+      wedge_height_m:
+        type: [number, "null"]
+        exclusiveMinimum: 0
+        maximum: 10000
+        default: null
+        description: slope height (m), null = cloud z range
+      cohesion_kpa:
+        type: number
+        minimum: 0
+        maximum: 100000
+        default: 0.0
+        description: joint cohesion (kPa)
+      unit_weight_kn_m3:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 100
+        default: 26.0
+        description: rock unit weight (kN/m3)
+      water:
+        type: boolean
+        default: false
+        description: saturated wedge case
+  evaluate:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      min_iou:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.5
+        description: matching IoU threshold
+      min_points:
+        type: integer
+        minimum: 1
+        maximum: 100000000
+        default: 200
+        description: smallest counted facet/plane
 required: [sites, results]

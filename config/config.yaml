@@ -24,3 +24,46 @@ ingest:
   # Raise outlier_std_ratio to flag fewer points on noisy scanners; outlier_k ~ 8-32.
   outlier_k: 16
   outlier_std_ratio: 3.0
+
+segment:
+  # Point-cloud segmentation (PCA normals -> set detection on the sphere -> connected
+  # exposures -> MSAC planes -> parameters). Distances ending in _spacings are multiples of
+  # the cloud's median point spacing s (measured per cloud), so one config works across
+  # scanners and densities; null means "derive from the data".
+  voxel_spacings: 2.0            # working voxel edge / s (thinning for speed, averages noise)
+  max_working_points: 1500000    # voxel grows until the working set is at most this large
+  normal_radius_spacings: 6.0    # PCA neighbourhood radius / s (k derived from it, 10-48)
+  curvature_max: 0.02            # planar if change of curvature below max(this, 2x median)
+  kde_cone_deg: 4.0              # pole-density smoothing cone for set detection (deg)
+  peak_separation_deg: 12.0      # two set peaks closer than this are one set (deg)
+  min_set_share: 0.02            # a set needs at least this share of planar points
+  assign_max_deg: 20.0           # a normal farther than this from every set mean is unset
+  max_sets: 12                   # most sets reported
+  unset_planes: true             # also form planes from planar points of no set (random joints)
+  edge_angle_deg: 10.0           # largest normal angle between connected neighbours (deg)
+  connect_spacings: 2.5          # longest neighbour-graph edge / working voxel edge
+  ransac_distance_m: null        # MSAC inlier distance (m); null: max(3 sigma, 0.25 s)
+  ransac_trials: 200             # MSAC hypotheses per exposure
+  band_sigma: 3.0                # membership band = band_sigma x robust residual sigma
+  band_max_spacings: 10.0        # upper bound of that band / s
+  merge_angle_deg: 8.0           # touching coplanar exposures closer than this are merged
+  merge_distance_m: null         # coplanarity tolerance (m); null: max(3 sigma, 2 s)
+  min_plane_points: 200          # planes with fewer points are dropped
+  min_points: 500                # fewer valid points -> empty, flagged result
+  roughness_step_spacings: 2.0   # Z2 profile sampling step / s (JRC depends on it)
+  roughness_window_m: 0.1        # roughness profile window (Barton's 100 mm)
+  area_cell_spacings: 2.5        # raster cell for exposed area / s
+  aperture_max_m: 0.03           # opposing walls farther apart than this are not a joint pair
+  aperture_angle_deg: 3.0        # opposing walls must be parallel within this (deg)
+
+analyse:
+  lateral_limit_deg: 20.0        # kinematic lateral limits (+-deg about the slope dip direction)
+  wedge_height_m: null           # slope height for wedge weights; null: the cloud's z range
+  cohesion_kpa: 0.0              # joint cohesion for the wedge factor of safety (kPa)
+  unit_weight_kn_m3: 26.0        # rock unit weight (kN/m3)
+  water: false                   # also fully saturated wedges (Hoek & Bray water case)
+
+evaluate:
+  # Only for sites with a `truth` folder (synthetic sites).
+  min_iou: 0.5                   # a truth facet and a plane match when point IoU >= this
+  min_points: 200                # facets/planes smaller than this are not counted

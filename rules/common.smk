@@ -36,9 +36,38 @@ def get_ingest_mem_mb(wildcards, input):
     return max(1000, int(input.size_mb * 12))
 
 
+def get_slope(wildcards):
+    """Slope face orientation and friction angle of the site (degrees)."""
+    s = SITES[wildcards.site]
+    return {
+        "slope_dip": s.slope_dip,
+        "slope_dip_direction": s.slope_dip_direction,
+        "friction_angle": s.friction_angle,
+    }
+
+
+def get_truth(wildcards):
+    """The site's truth folder (only sites with truth get an evaluate job)."""
+    return str(SITES[wildcards.site].truth)
+
+
+def get_segment_mem_mb(wildcards, input):
+    """Working set is capped (max_working_points); per-point arrays ~200 B/point of LAZ."""
+    return max(2000, int(input.size_mb * 60))
+
+
+def get_evaluate_mem_mb(wildcards, input):
+    return max(1000, int(input.size_mb * 20))
+
+
 def get_final_output():
     """Every output of the stages that exist, for every site in the table."""
     out = []
-    for site in SITES:
-        out += [f"{RESULTS}/{site}/cloud.laz", f"{RESULTS}/{site}/cloud_stats.parquet"]
+    for name, s in SITES.items():
+        base = f"{RESULTS}/{name}"
+        out += [f"{base}/cloud.laz", f"{base}/cloud_stats.parquet"]
+        out += [f"{base}/segment/labels.laz", f"{base}/segment/planes.parquet"]
+        out += [f"{base}/analyse/sets.parquet", f"{base}/analyse/spacing.parquet"]
+        if s.truth is not None:
+            out.append(f"{base}/evaluate/metrics.json")
     return out

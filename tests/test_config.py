@@ -132,3 +132,34 @@ def test_missing_and_empty_tables(tmp_path):
     p.write_text("# nothing\n", encoding="utf-8")
     with pytest.raises(ConfigError, match="site table is empty"):
         load_sites(p)
+
+
+def _leaves(d, prefix=""):
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            yield from _leaves(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", v
+
+
+def test_config_yaml_and_schema_defaults_agree():
+    """Every key of config.yaml has a schema default equal to its value (one truth)."""
+    import yaml
+
+    raw = yaml.safe_load((REPO_ROOT / "config" / "config.yaml").read_text())
+    from_schema = validate_config({"sites": raw["sites"], "results": raw["results"]})
+    assert dict(_leaves(from_schema)) == dict(_leaves(raw))
+
+
+def test_segment_section_matches_segment_config():
+    import dataclasses
+
+    from jointmap.segment import SegmentConfig
+
+    raw = load_config(REPO_ROOT / "config" / "config.yaml")["segment"]
+    fields = {
+        f.name: f.default
+        for f in dataclasses.fields(SegmentConfig)
+        if f.name not in ("slope_dip_deg", "slope_dip_direction_deg", "seed")
+    }
+    assert raw == fields

@@ -44,6 +44,62 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_section(configfile: str | None, section: str) -> dict:
+    from jointmap.config import REPO_ROOT, load_yaml, validate_config
+
+    path = configfile or str(REPO_ROOT / "config" / "config.yaml")
+    raw = load_yaml(path) or {}
+    raw.setdefault("sites", "unused.tsv")
+    raw.setdefault("results", "results")
+    return validate_config(raw, source=path)[section]
+
+
+def _cmd_segment(args: argparse.Namespace) -> int:
+    from jointmap.segment.stage import segment_stage
+
+    res = segment_stage(
+        args.cloud,
+        args.out_labels,
+        args.out_planes,
+        members_path=args.members,
+        config=_load_section(args.configfile, "segment"),
+        slope_dip=args.slope_dip,
+        slope_dip_direction=args.slope_dip_direction,
+        seed=args.seed,
+    )
+    print(f"{len(res.planes)} planes in {len(res.sets)} sets ({res.flags.get('status')})")
+    return 0
+
+
+def _cmd_analyse(args: argparse.Namespace) -> int:
+    from jointmap.analysis.stage import analyse_stage
+
+    sets = analyse_stage(
+        args.planes,
+        args.out_sets,
+        args.out_spacing,
+        config=_load_section(args.configfile, "analyse"),
+    )
+    print(sets.to_string(index=False))
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from jointmap.evaluate.stage import evaluate_stage
+
+    m = evaluate_stage(
+        args.labels,
+        args.planes,
+        args.sets,
+        args.truth,
+        args.out,
+        config=_load_section(args.configfile, "evaluate"),
+    )
+    keys = ("recall", "precision", "mean_iou", "dip_rmse_deg", "dip_direction_rmse_deg")
+    print(json.dumps({k: m.get(k) for k in keys}, indent=2))
+    return 0
+
+
 def _cmd_synth(args: argparse.Namespace) -> int:
     from jointmap.synth import generate_site
 
@@ -169,6 +225,7 @@ def _positive_int(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from jointmap.analysis.wedge_cli import add_wedge_parser
     from jointmap.config import REPO_ROOT
 
     p = argparse.ArgumentParser(prog="jointmap", description=__doc__.splitlines()[0])
@@ -184,6 +241,35 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--outlier-std-ratio", type=float, default=3.0)
     q.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1)
     q.set_defaults(func=_cmd_ingest)
+
+    q = sub.add_parser("segment", help="cloud.laz -> labels.laz + planes.parquet")
+    q.add_argument("cloud", help="ingested cloud (cloud.laz from `jointmap ingest`)")
+    q.add_argument("--out-labels", required=True)
+    q.add_argument("--out-planes", required=True)
+    q.add_argument("--members", help="roi/members.parquet for ROI-guided segmentation")
+    q.add_argument("--slope-dip", type=float, help="slope face dip (deg)")
+    q.add_argument("--slope-dip-direction", type=float, help="slope face dip direction (deg)")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--configfile", help="config.yaml whose `segment` section to use")
+    q.set_defaults(func=_cmd_segment)
+
+    q = sub.add_parser("analyse", help="planes.parquet -> sets.parquet + spacing.parquet")
+    q.add_argument("planes")
+    q.add_argument("--out-sets", required=True)
+    q.add_argument("--out-spacing", required=True)
+    q.add_argument("--configfile", help="config.yaml whose `analyse` section to use")
+    q.set_defaults(func=_cmd_analyse)
+
+    q = sub.add_parser("evaluate", help="score labels/planes/sets against a truth folder")
+    q.add_argument("--labels", required=True)
+    q.add_argument("--planes", required=True)
+    q.add_argument("--sets", required=True)
+    q.add_argument("--truth", required=True, help="truth folder of a synthetic site")
+    q.add_argument("--out", required=True, help="metrics.json")
+    q.add_argument("--configfile", help="config.yaml whose `evaluate` section to use")
+    q.set_defaults(func=_cmd_evaluate)
+
+    add_wedge_parser(sub)
 
     q = sub.add_parser("synth", help="generate a synthetic slope site with ground truth")
     q.add_argument("--scenario", required=True, help="scenario name (see jointmap.synth)")

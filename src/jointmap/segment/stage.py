@@ -37,9 +37,7 @@ def segment_config(
     unknown = sorted(set(cfg) - known)
     if unknown:
         raise ValueError(f"unknown segment option {unknown[0]!r} (allowed: {sorted(known)})")
-    cfg.update(
-        slope_dip_deg=slope_dip, slope_dip_direction_deg=slope_dip_direction, seed=int(seed)
-    )
+    cfg.update(slope_dip_deg=slope_dip, slope_dip_direction_deg=slope_dip_direction, seed=int(seed))
     return SegmentConfig(**cfg)
 
 

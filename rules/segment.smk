@@ -1,0 +1,22 @@
+rule segment:
+    input:
+        cloud=f"{RESULTS}/{{site}}/cloud.laz",
+    output:
+        labels=f"{RESULTS}/{{site}}/segment/labels.laz",
+        planes=f"{RESULTS}/{{site}}/segment/planes.parquet",
+    log:
+        f"{LOGS}/{{site}}/segment.log",
+    benchmark:
+        f"{BENCH}/{{site}}/segment.tsv"
+    conda:
+        "../envs/jointmap.yaml"
+    threads: 2
+    resources:
+        mem_mb=get_segment_mem_mb,
+        runtime=120,
+    params:
+        cfg=config["segment"],
+        slope=get_slope,
+        seed=config["seed"],
+    script:
+        "../scripts/segment.py"
