@@ -13,6 +13,8 @@ include: "rules/ingest.smk"
 include: "rules/segment.smk"
 include: "rules/analyse.smk"
 include: "rules/evaluate.smk"
+include: "rules/export.smk"
+include: "rules/report.smk"
 
 
 rule all:

@@ -232,6 +232,39 @@ properties:
         type: boolean
         default: false
         description: saturated wedge case
+      wedge_critical_only:
+        type: boolean
+        default: false
+        description: keep only kinematically critical set pairs in wedges.parquet
+  export:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      ply_max_points:
+        type: integer
+        minimum: 1
+        default: 5000000
+        description: most points in planes.ply
+      udec_dialect:
+        type: string
+        enum: [udec6, udec7]
+        default: udec6
+        description: UDEC command syntax
+      local_origin:
+        type: boolean
+        default: true
+        description: shift Itasca coordinates to a local origin
+      udec_section_azimuth_deg:
+        type: [number, "null"]
+        minimum: 0
+        exclusiveMaximum: 360
+        default: null
+        description: UDEC section azimuth (deg), null = slope dip direction
+      per_plane_3dec:
+        type: boolean
+        default: false
+        description: also per-plane 3DEC cuts
   evaluate:
     type: object
     additionalProperties: false

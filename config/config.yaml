@@ -61,7 +61,15 @@ analyse:
   wedge_height_m: null           # slope height for wedge weights; null: the cloud's z range
   cohesion_kpa: 0.0              # joint cohesion for the wedge factor of safety (kPa)
   unit_weight_kn_m3: 26.0        # rock unit weight (kN/m3)
-  water: false                   # also fully saturated wedges (Hoek & Bray water case)
+  water: false                   # fully saturated wedges (Hoek & Bray water case)
+  wedge_critical_only: false     # wedges.parquet: only kinematically critical pairs (true) or all
+
+export:
+  ply_max_points: 5000000        # planes.ply holds a deterministic subsample above this
+  udec_dialect: udec6            # UDEC syntax: udec6 (classic `jset`) or udec7 (`block cut joint-set`)
+  local_origin: true             # shift 3DEC/UDEC coordinates to the floor of the cloud minimum
+  udec_section_azimuth_deg: null # vertical UDEC section azimuth (deg); null: slope dip direction
+  per_plane_3dec: false          # also one `block cut joint` command per plane in 3dec_joints.dat
 
 evaluate:
   # Only for sites with a `truth` folder (synthetic sites).

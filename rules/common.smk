@@ -60,14 +60,64 @@ def get_evaluate_mem_mb(wildcards, input):
     return max(1000, int(input.size_mb * 20))
 
 
-def get_final_output():
-    """Every output of the stages that exist, for every site in the table."""
-    out = []
-    for name, s in SITES.items():
-        base = f"{RESULTS}/{name}"
-        out += [f"{base}/cloud.laz", f"{base}/cloud_stats.parquet"]
-        out += [f"{base}/segment/labels.laz", f"{base}/segment/planes.parquet"]
-        out += [f"{base}/analyse/sets.parquet", f"{base}/analyse/spacing.parquet"]
-        if s.truth is not None:
-            out.append(f"{base}/evaluate/metrics.json")
+def site_outputs(name):
+    """Every output of the stages that exist, for one site (the report's inputs)."""
+    base = f"{RESULTS}/{name}"
+    out = [f"{base}/cloud.laz", f"{base}/cloud_stats.parquet"]
+    out += [f"{base}/segment/{f}" for f in ("labels.laz", "planes.parquet")]
+    out += [
+        f"{base}/analyse/{f}"
+        for f in (
+            "sets.parquet",
+            "spacing.parquet",
+            "kinematics.parquet",
+            "wedges.parquet",
+            "stereonet.svg",
+            "stereonet.png",
+            "rose.svg",
+        )
+    ]
+    out += [
+        f"{base}/export/{f}"
+        for f in (
+            "planes.csv",
+            "dips.csv",
+            "3dec_joints.dat",
+            "udec_joints.dat",
+            "planes.ply",
+        )
+    ]
+    if SITES[name].truth is not None:
+        out.append(f"{base}/evaluate/metrics.json")
     return out
+
+
+def get_report_input(wildcards):
+    return site_outputs(wildcards.site)
+
+
+def get_site_results(wildcards):
+    return f"{RESULTS}/{wildcards.site}"
+
+
+def get_site_benchmarks(wildcards):
+    return f"{BENCH}/{wildcards.site}"
+
+
+def get_site_info(wildcards):
+    """The site-table row shown in the report."""
+    s = SITES[wildcards.site]
+    return {
+        "site": s.site,
+        "mode": s.mode,
+        "cloud": str(s.cloud),
+        "slope_dip": s.slope_dip,
+        "slope_dip_direction": s.slope_dip_direction,
+        "friction_angle": s.friction_angle,
+        "truth": str(s.truth) if s.truth else "",
+    }
+
+
+def get_final_output():
+    """The report of every site (it depends on every other output of the site)."""
+    return [f"{RESULTS}/{name}/report/report.html" for name in SITES]

@@ -1,4 +1,4 @@
-"""Snakemake wrapper of `jointmap ingest`: cloud in -> cloud.laz (point_id, outlier flag) + stats."""
+"""Snakemake wrapper of `jointmap ingest`: cloud -> cloud.laz (point_id, outliers) + stats."""
 
 from jointmap.ingest import ingest_cloud
 from jointmap.workflow import run_stage

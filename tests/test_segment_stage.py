@@ -14,6 +14,23 @@ from jointmap.io import read_cloud, read_provenance, write_cloud, write_table
 from jointmap.segment.stage import read_rois, segment_config, segment_stage
 
 
+def _analyse(planes, d):
+    return analyse_stage(
+        planes,
+        d / "sets.parquet",
+        d / "spacing.parquet",
+        out_kinematics=d / "kin.parquet",
+        out_wedges=d / "wedges.parquet",
+        out_stereonet_svg=d / "st.svg",
+        out_stereonet_png=d / "st.png",
+        out_rose_svg=d / "rose.svg",
+        slope_dip=65.0,
+        slope_dip_direction=200.0,
+        friction_angle=30.0,
+        height_m=10.0,
+    )
+
+
 @pytest.fixture(scope="module")
 def ingested(tmp_path_factory):
     d = tmp_path_factory.mktemp("seg")
@@ -40,7 +57,7 @@ def test_segment_stage_writes_all_points_and_planes(ingested):
     prov = read_provenance(d / "planes.parquet")
     assert prov["stage"] == "segment" and prov["flags"]["status"] == "ok"
 
-    sets = analyse_stage(d / "planes.parquet", d / "sets.parquet", d / "spacing.parquet")
+    sets = _analyse(d / "planes.parquet", d)
     assert len(sets) == 3
     # truth: parallel planes 0.4 m apart along the set normal
     np.testing.assert_allclose(sets["spacing_mean_m"], 0.4, rtol=0.03)
@@ -91,5 +108,5 @@ def test_segment_stage_no_planes_gives_valid_empty_outputs(tmp_path):
     assert res.empty and res.flags["status"] == "empty"
     assert len(pd.read_parquet(tmp_path / "p.parquet")) == 0
     assert (read_cloud(tmp_path / "l.laz").dims["plane_id"] == -1).all()
-    sets = analyse_stage(tmp_path / "p.parquet", tmp_path / "s.parquet", tmp_path / "sp.parquet")
-    assert len(sets) == 0 and len(pd.read_parquet(tmp_path / "sp.parquet")) == 0
+    sets = _analyse(tmp_path / "p.parquet", tmp_path)
+    assert len(sets) == 0 and len(pd.read_parquet(tmp_path / "spacing.parquet")) == 0

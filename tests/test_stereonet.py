@@ -99,3 +99,16 @@ def test_rose_is_bidirectional(tmp_path):
     save_figure(fig, tmp_path / "rose.svg")
     with pytest.raises(ValueError, match="bin_width_deg"):
         plot_rose(planes, bin_width_deg=7)
+
+
+def test_several_intersections_are_drawn():
+    import pandas as pd
+
+    from jointmap.analysis.stereonet import plot_stereonet
+
+    its = pd.DataFrame({"trend": [10.0, 120.0, 250.0], "plunge": [20.0, 35.0, 60.0]})
+    fig = plot_stereonet(
+        None, None, slope_dip=65, slope_dip_direction=200, friction_angle=30, intersections=its
+    )
+    lines = [a for ax in fig.axes for a in ax.get_lines() if a.get_gid() == "intersections"]
+    assert sum(len(li.get_xdata()) for li in lines) == 3

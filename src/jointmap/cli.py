@@ -253,10 +253,13 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--configfile", help="config.yaml whose `segment` section to use")
     q.set_defaults(func=_cmd_segment)
 
-    q = sub.add_parser("analyse", help="planes.parquet -> sets.parquet + spacing.parquet")
+    q = sub.add_parser("analyse", help="planes.parquet -> sets, spacing, kinematics, wedges, plots")
     q.add_argument("planes")
-    q.add_argument("--out-sets", required=True)
-    q.add_argument("--out-spacing", required=True)
+    q.add_argument("--out-dir", required=True, help="folder for the analyse/ outputs")
+    q.add_argument("--slope-dip", type=float, required=True, help="slope face dip (deg)")
+    q.add_argument("--slope-dip-direction", type=float, required=True, help="(deg)")
+    q.add_argument("--friction-angle", type=float, required=True, help="joint friction (deg)")
+    q.add_argument("--height", type=float, help="slope height for wedges (m)")
     q.add_argument("--configfile", help="config.yaml whose `analyse` section to use")
     q.set_defaults(func=_cmd_analyse)
 

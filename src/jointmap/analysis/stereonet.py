@@ -208,16 +208,18 @@ def plot_stereonet(
     if intersections is not None and len(intersections):
         ok = np.isfinite(intersections[["trend", "plunge"]].to_numpy(dtype=np.float64)).all(1)
         it = intersections[ok]
-        (li,) = ax.line(
+        # mplstereonet's line() returns one Line2D per point: label and tag them all.
+        lines = ax.line(
             np.array(it["plunge"], dtype=float),
             np.array(it["trend"], dtype=float),
             "^",
             color="gold",
             ms=6,
             mec="k",
-            label=f"intersections ({len(it)})",
         )
-        li.set_gid("intersections")
+        for i, li in enumerate(lines):
+            li.set_gid("intersections")
+            li.set_label(f"intersections ({len(it)})" if i == 0 else "_nolegend_")
     ax.set_azimuth_ticks([0, 90, 180, 270], labels=["N", "E", "S", "W"])
     ax.grid(True, alpha=0.4)
     if title:

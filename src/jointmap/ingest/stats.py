@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 
 from jointmap.ingest.outliers import _workers, build_tree, check_points, knn_distances
 
-__all__ = ["median_spacing", "cloud_stats", "DENSITY_K"]
+__all__ = ["median_spacing", "cloud_stats", "z_range_m", "DENSITY_K"]
 
 logger = logging.getLogger(__name__)
 
@@ -170,3 +170,14 @@ def cloud_stats(
         len(idx),
     )
     return stats
+
+
+def z_range_m(stats_path) -> float:
+    """Height of the cloud (z_max - z_min of the inliers, m) from ``cloud_stats.parquet``.
+
+    Used as the default slope height of the wedge analysis.
+    """
+    from jointmap.io import read_table
+
+    row = read_table(stats_path).iloc[0]
+    return float(row["z_max"] - row["z_min"])

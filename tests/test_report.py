@@ -1,0 +1,239 @@
+"""The HTML report: self-contained, complete, escaped, and honest about stale provenance."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from jointmap.analysis.stage import analyse_stage
+from jointmap.io import make_provenance, write_cloud, write_table
+from jointmap.report import report_stage
+from jointmap.report.stage import read_benchmark
+from jointmap.segment import PLANE_COLUMNS
+
+E0, N0, Z0 = 400_000.0, 6_000_000.0, 120.0
+SITE = "cliff <A&B>"
+ORIENT = {0: (40.0, 120.0), 1: (75.0, 295.0), 2: (10.0, 355.0)}
+EXPECTED_STRINGS = ("40/120", "75/295", "10/355")  # dip/dip direction, whole degrees
+BENCH_HEADER = "s\th:m:s\tmax_rss\tmax_vms\tmax_uss\tmax_pss\tio_in\tio_out\tmean_load\tcpu_time"
+EXTERNAL = re.compile(r"""\b(?:src|href)\s*=\s*["']?\s*(?:https?:)?//""", re.I)
+
+
+def _normal(dip, dd):
+    b, a = np.radians(dip), np.radians(dd)
+    return np.array([np.sin(b) * np.sin(a), np.sin(b) * np.cos(a), np.cos(b)])
+
+
+def _site(root, *, n_points=70_000):
+    """results/{site} with ingest, segment and analyse outputs, and two benchmark files."""
+    rng = np.random.default_rng(1)
+    res = root / "results" / "s1"
+    rows, pts, pid_pts, sid_pts = [], [], [], []
+    for sid, (dip, dd) in ORIENT.items():
+        n = _normal(dip, dd)
+        e1 = np.cross(n, [0.0, 0.0, 1.0]) if dip > 1 else np.array([1.0, 0, 0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        for j in range(3):
+            c = np.array([E0 + 8.0 * sid, N0, Z0]) + n * 0.7 * j
+            k = n_points // 9
+            uv = rng.uniform(-1.0, 1.0, (k, 2))
+            pts.append(c + uv[:, :1] * e1 + uv[:, 1:] * e2)
+            pid_pts.append(np.full(k, len(rows)))
+            sid_pts.append(np.full(k, sid))
+            row = dict.fromkeys(PLANE_COLUMNS, 0.0)
+            row.update(
+                plane_id=len(rows),
+                set_id=sid,
+                roi_id=-1,
+                n_points=k,
+                nx=n[0],
+                ny=n[1],
+                nz=n[2],
+                dip=dip,
+                dip_direction=dd,
+                centroid_x=c[0],
+                centroid_y=c[1],
+                centroid_z=c[2],
+                flag_small=False,
+                flag_curved=False,
+                flag_unset=False,
+            )
+            rows.append(row)
+    clutter = rng.uniform([E0, N0, Z0], [E0 + 20, N0 + 3, Z0 + 3], (500, 3))
+    xyz = np.concatenate(pts + [clutter])
+    plane_id = np.concatenate(pid_pts + [np.full(500, -1)]).astype(np.int32)
+    set_id = np.concatenate(sid_pts + [np.full(500, -1)]).astype(np.int16)
+
+    cloud = write_cloud(res / "cloud.laz", xyz)
+    write_table(
+        pd.DataFrame([{"n_points": len(xyz), "n_outliers": 0, "z_min": Z0, "z_max": Z0 + 3}]),
+        res / "cloud_stats.parquet",
+        stage="ingest",
+        inputs=[cloud],
+    )
+    write_cloud(
+        res / "segment" / "labels.laz",
+        xyz,
+        {"plane_id": plane_id, "set_id": set_id},
+        provenance=make_provenance(stage="segment", inputs=[cloud]),
+    )
+    planes = write_table(
+        pd.DataFrame(rows).astype(PLANE_COLUMNS),
+        res / "segment" / "planes.parquet",
+        stage="segment",
+        inputs=[cloud],
+    )
+    a = res / "analyse"
+    analyse_stage(
+        planes,
+        a / "sets.parquet",
+        a / "spacing.parquet",
+        out_kinematics=a / "kinematics.parquet",
+        out_wedges=a / "wedges.parquet",
+        out_stereonet_svg=a / "stereonet.svg",
+        out_stereonet_png=a / "stereonet.png",
+        out_rose_svg=a / "rose.svg",
+        slope_dip=70.0,
+        slope_dip_direction=120.0,
+        friction_angle=30.0,
+        height_m=20.0,
+    )
+    bench = root / "benchmarks" / "s1"
+    bench.mkdir(parents=True)
+    (bench / "segment.tsv").write_text(
+        BENCH_HEADER + "\n12.5\t0:00:12\t812.3\t900\t700\t710\t1\t2\t95\t11.9\n"
+    )
+    (bench / "analyse.tsv").write_text(BENCH_HEADER + "\n3.25\t0:00:03\t-\t-\t-\t-\t-\t-\t-\t-\n")
+    return res, bench
+
+
+SITE_INFO = {"slope_dip": 70.0, "slope_dip_direction": 120.0, "friction_angle": 30.0}
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    root = tmp_path_factory.mktemp("report")
+    res, bench = _site(root)
+    out = report_stage(
+        SITE,
+        res,
+        res / "report" / "report.html",
+        benchmarks_dir=bench,
+        site_info={**SITE_INFO, "mode": "unguided"},
+    )
+    return res, bench, out, out.read_text(encoding="utf-8")
+
+
+def _provenance_rows(text):
+    table = re.search(r'<table id="provenance-table".*?</table>', text, re.S).group(0)
+    rows = re.findall(r"<tr(?: class=\"([^\"]*)\")?>(.*?)</tr>", table, re.S)
+    return [(cls, body) for cls, body in rows if "<td" in body]
+
+
+def test_self_contained(site):
+    _, _, out, text = site
+    assert out.is_file()
+    assert not EXTERNAL.findall(text), EXTERNAL.findall(text)[:3]
+    assert "<link" not in text
+    assert "<script src" not in text and "@import" not in text
+
+
+def test_site_and_sets(site):
+    _, _, _, text = site
+    assert "cliff &lt;A&amp;B&gt;" in text
+    assert SITE not in text  # escaped everywhere
+    for s in EXPECTED_STRINGS:
+        assert s in text
+    assert "unguided" in text and "70/120" in text  # slope face
+
+
+def test_figures_tables_and_timings(site):
+    _, _, _, text = site
+    assert re.search(r'<div class="fig"><svg\b', text)
+    assert 'id="stereonet-slope-face"' in text  # inlined, ids prefixed
+    assert "data:image/png;base64," in text
+    assert '<table id="planes-table" class="sortable">' in text
+    assert "Kinematic analysis" in text and "planar_sliding" in text
+    assert "Wedges" in text
+    stages = re.search(r'<section id="stages">.*?</section>', text, re.S).group(0)
+    assert "12.5" in stages and "812.3" in stages and "3.25" in stages
+
+
+def test_viewer(site):
+    _, _, _, text = site
+    m = re.search(r'<canvas id="view3d"[^>]*data-n="(\d+)"', text)
+    assert m
+    n = int(m.group(1))
+    assert 0 < n <= 60_000
+    xyz_b64 = re.search(r'id="view3d-xyz">([^<]*)<', text).group(1)
+    rgb_b64 = re.search(r'id="view3d-rgb">([^<]*)<', text).group(1)
+    xyz = np.frombuffer(base64.b64decode(xyz_b64), dtype="<f4").reshape(-1, 3)
+    rgb = np.frombuffer(base64.b64decode(rgb_b64), dtype=np.uint8).reshape(-1, 3)
+    assert len(xyz) == len(rgb) == n
+    assert xyz.min() >= 0 and xyz.max() < 100  # local origin, not UTM
+    assert len({tuple(c) for c in rgb}) == 4  # three sets + grey
+    assert "getContext('2d')" in text and "addEventListener('wheel'" in text
+
+
+def test_missing_stages_say_not_run(site):
+    _, _, _, text = site
+    for anchor in ("register", "detect", "evaluation"):
+        sec = re.search(rf'<section id="{anchor}">.*?</section>', text, re.S).group(0)
+        assert "not run" in sec
+
+
+def test_optional_results_shown(site, tmp_path):
+    res, bench, _, _ = site
+    (res / "register").mkdir(exist_ok=True)
+    (res / "register" / "metrics.json").write_text(json.dumps({"rmse_m": 0.0123, "inliers": 42}))
+    (res / "evaluate").mkdir(exist_ok=True)
+    (res / "evaluate" / "metrics.json").write_text(json.dumps({"segmentation": {"iou": 0.871}}))
+    det = pd.DataFrame({"image": ["a.jpg", "a.jpg", "b.jpg"], "score": [0.9, 0.7, 0.8]})
+    write_table(det, res / "detect" / "detections.parquet", stage="detect")
+    try:
+        text = report_stage(SITE, res, tmp_path / "r.html", benchmarks_dir=bench).read_text()
+    finally:
+        for p in ("register/metrics.json", "evaluate/metrics.json", "detect/detections.parquet"):
+            (res / p).unlink()
+    assert "0.0123" in text and "segmentation.iou" in text and "0.871" in text
+    det_sec = re.search(r'<section id="detect">.*?</section>', text, re.S).group(0)
+    assert "3 detections" in det_sec and "not run" not in det_sec
+
+
+def test_provenance_flags_stale_input(site, tmp_path):
+    res, bench, _, text = site
+    rows = _provenance_rows(text)
+    files = {re.search(r"<td>([^<]*)</td>", body).group(1) for _, body in rows}
+    assert {"analyse/sets.parquet", "segment/labels.laz", "cloud_stats.parquet"} <= files
+    assert not [cls for cls, _ in rows if cls == "stale"]
+    # Edit the plane table after analyse ran: every analyse output is now stale.
+    planes = pd.read_parquet(res / "segment" / "planes.parquet")
+    write_table(planes.iloc[:-1], res / "segment" / "planes.parquet", stage="segment")
+    text2 = report_stage(SITE, res, tmp_path / "r.html", benchmarks_dir=bench).read_text()
+    stale = [body for cls, body in _provenance_rows(text2) if cls == "stale"]
+    assert any("analyse/sets.parquet" in b for b in stale)
+    assert all("analyse/" in b for b in stale)
+    assert "STALE" in text2
+
+
+def test_empty_results_never_crash(tmp_path):
+    out = report_stage("empty", tmp_path / "nothing", tmp_path / "report.html")
+    text = out.read_text()
+    assert text.count("not run") >= 8
+    assert "<canvas" not in text
+    assert not EXTERNAL.findall(text)
+
+
+def test_read_benchmark(tmp_path):
+    p = tmp_path / "x.tsv"
+    p.write_text(
+        BENCH_HEADER + "\n2.0\t0\t100\t0\t0\t0\t0\t0\t0\t1\n4.0\t0\t300\t0\t0\t0\t0\t0\t0\t3\n"
+    )
+    b = read_benchmark(p)
+    assert b == {"wall_s": 3.0, "max_rss_mb": 300.0, "cpu_time_s": 2.0, "repeats": 2}
