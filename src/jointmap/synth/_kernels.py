@@ -1,0 +1,770 @@
+"""Numba kernels of the surface model (face frame: u along strike, v up the face, w out).
+
+The rock face is a height field ``w = h(u, v)``: the upper envelope (max) of block "cones",
+each cone the lower envelope (min) of its bounding joint planes, each plane displaced along
+its normal by waviness + curvature (in the max/min) and roughness (added for the winning
+plane). Plane ``p``: ``n . x = d`` (face frame), in-plane coordinates
+``p1 = (x - q) . e1``, ``p2 = (x - q) . e2`` of the undisplaced plane point above (u, v).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+NEG = -1.0e30
+KIND_NONE, KIND_JOINT, KIND_BREAK, KIND_GROUND, KIND_RUBBLE, KIND_VEG, KIND_WALL, KIND_SLOTBOT = (
+    0,
+    1,
+    2,
+    3,
+    4,
+    5,
+    6,
+    7,
+)
+
+
+@njit(cache=True, inline="always")
+def _inplane(p, u, v, w0, PQ, PE1, PE2):
+    x0 = u - PQ[p, 0]
+    x1 = v - PQ[p, 1]
+    x2 = w0 - PQ[p, 2]
+    p1 = x0 * PE1[p, 0] + x1 * PE1[p, 1] + x2 * PE1[p, 2]
+    p2 = x0 * PE2[p, 0] + x1 * PE2[p, 1] + x2 * PE2[p, 2]
+    return p1, p2
+
+
+@njit(cache=True)
+def plane_height(p, u, v, PN, PD, PQ, PE1, PE2, PWAV, PCUR):
+    """Height w of displaced plane p above (u, v) (waviness + curvature, no roughness)."""
+    nw = PN[p, 2]
+    w0 = (PD[p] - PN[p, 0] * u - PN[p, 1] * v) / nw
+    p1, p2 = _inplane(p, u, v, w0, PQ, PE1, PE2)
+    dl = 0.0
+    for i in range(PWAV.shape[1]):
+        a = PWAV[p, i, 2]
+        if a != 0.0:
+            dl += a * math.cos(PWAV[p, i, 0] * p1 + PWAV[p, i, 1] * p2 + PWAV[p, i, 3])
+    ac = PCUR[p, 2]
+    if ac != 0.0:
+        s = PCUR[p, 0] * p1 + PCUR[p, 1] * p2
+        dl += ac * (1.0 - math.cos(s / PCUR[p, 3]))
+    return w0 + dl / nw
+
+
+@njit(cache=True)
+def plane_rough(p, u, v, PN, PD, PQ, PE1, PE2, PROUGH):
+    """Roughness height (w direction) of plane p above (u, v)."""
+    nw = PN[p, 2]
+    w0 = (PD[p] - PN[p, 0] * u - PN[p, 1] * v) / nw
+    p1, p2 = _inplane(p, u, v, w0, PQ, PE1, PE2)
+    r = 0.0
+    for i in range(PROUGH.shape[1]):
+        r += PROUGH[p, i, 2] * math.cos(
+            PROUGH[p, i, 0] * p1 + PROUGH[p, i, 1] * p2 + PROUGH[p, i, 3]
+        )
+    return r / nw
+
+
+@njit(cache=True)
+def plane_normal(p, u, v, PN, PD, PQ, PE1, PE2, PWAV, PCUR, PROUGH, out):
+    """Unit normal of the displaced (wavy, curved, rough) plane p at (u, v) into ``out``."""
+    nw = PN[p, 2]
+    w0 = (PD[p] - PN[p, 0] * u - PN[p, 1] * v) / nw
+    p1, p2 = _inplane(p, u, v, w0, PQ, PE1, PE2)
+    g1 = 0.0
+    g2 = 0.0
+    for i in range(PWAV.shape[1]):
+        a = PWAV[p, i, 2]
+        if a != 0.0:
+            s = -a * math.sin(PWAV[p, i, 0] * p1 + PWAV[p, i, 1] * p2 + PWAV[p, i, 3])
+            g1 += s * PWAV[p, i, 0]
+            g2 += s * PWAV[p, i, 1]
+    for i in range(PROUGH.shape[1]):
+        s = -PROUGH[p, i, 2] * math.sin(
+            PROUGH[p, i, 0] * p1 + PROUGH[p, i, 1] * p2 + PROUGH[p, i, 3]
+        )
+        g1 += s * PROUGH[p, i, 0]
+        g2 += s * PROUGH[p, i, 1]
+    ac = PCUR[p, 2]
+    if ac != 0.0:
+        s = PCUR[p, 0] * p1 + PCUR[p, 1] * p2
+        ds = ac * math.sin(s / PCUR[p, 3]) / PCUR[p, 3]
+        g1 += ds * PCUR[p, 0]
+        g2 += ds * PCUR[p, 1]
+    nrm = 0.0
+    for k in range(3):
+        out[k] = PN[p, k] - g1 * PE1[p, k] - g2 * PE2[p, k]
+        nrm += out[k] * out[k]
+    nrm = math.sqrt(nrm)
+    for k in range(3):
+        out[k] /= nrm
+
+
+FILL = -5  # plane code of the envelope fill (excavation surface between blocks)
+FILL_DEPTH = 0.02
+OVERHANG = -6  # plane code of a step wall under an overhang (height-field jump)
+JUMP_TOL = 5e-3
+
+
+@njit(cache=True, inline="always")
+def env_height(u, v, ENV):
+    """Face envelope w = A cos(ku u + kv v + phase) (m)."""
+    return ENV[0] * math.cos(ENV[1] * u + ENV[2] * v + ENV[3])
+
+
+@njit(cache=True)
+def cone_height(c, u, v, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR):
+    """(height, plane) of block c at (u, v): min of its top planes where the column meets
+    the block (top >= max of its bottom planes), else (NEG, -1)."""
+    top = 1.0e30
+    bot = NEG
+    arg = -1
+    for j in range(CP.shape[1]):
+        p = CP[c, j]
+        if p < 0:
+            break
+        h = plane_height(p, u, v, PN, PD, PQ, PE1, PE2, PWAV, PCUR)
+        if CR[c, j] == 1:
+            if h < top:
+                top = h
+                arg = p
+        elif h > bot:
+            bot = h
+    cap = env_height(u, v, ENV) + ENV[4]
+    if cap < top:
+        top = cap
+        arg = FILL
+    if top >= bot:
+        return top, arg
+    return NEG, -1
+
+
+@njit(cache=True)
+def eval_cands(u, v, cands, ncand, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR):
+    """Upper envelope over the envelope fill and candidate blocks: (height, plane, block)."""
+    best = env_height(u, v, ENV) - FILL_DEPTH
+    bp = FILL
+    bc = -1
+    for i in range(ncand):
+        c = cands[i]
+        h, p = cone_height(c, u, v, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR)
+        if h > best:
+            best = h
+            bp = p
+            bc = c
+    return best, bp, bc
+
+
+# ----------------------------------------------------------------------------- index
+@njit(cache=True)
+def cone_upper(c, u0, v0, u1, v1, CP, CR, PN, PD, PM):
+    """Conservative upper bound of block c's top over the box [u0,u1] x [v0,v1]."""
+    up = 1.0e30
+    for j in range(CP.shape[1]):
+        p = CP[c, j]
+        if p < 0:
+            break
+        if CR[c, j] != 1:
+            continue
+        nw = PN[p, 2]
+        mx = NEG
+        for cu in (u0, u1):
+            for cv in (v0, v1):
+                h = (PD[p] - PN[p, 0] * cu - PN[p, 1] * cv) / nw
+                if h > mx:
+                    mx = h
+        if mx + PM[p] < up:
+            up = mx + PM[p]
+    return up
+
+
+@njit(cache=True)
+def build_index(bbox, L, gu0, gv0, gs, CP, CR, PN, PD, PM):
+    """CSR (start, cones) of the cones that may be the envelope in each index cell."""
+    nu, nv = L.shape
+    ncone = CP.shape[0]
+    counts = np.zeros(nu * nv + 1, np.int64)
+    cap = 1024
+    pc = np.empty(cap, np.int32)
+    pk = np.empty(cap, np.int64)
+    n = 0
+    for c in range(ncone):
+        i0 = max(0, int(math.floor((bbox[c, 0] - gu0) / gs)))
+        i1 = min(nu - 1, int(math.floor((bbox[c, 1] - gu0) / gs)))
+        j0 = max(0, int(math.floor((bbox[c, 2] - gv0) / gs)))
+        j1 = min(nv - 1, int(math.floor((bbox[c, 3] - gv0) / gs)))
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                up = cone_upper(
+                    c,
+                    gu0 + i * gs,
+                    gv0 + j * gs,
+                    gu0 + (i + 1) * gs,
+                    gv0 + (j + 1) * gs,
+                    CP,
+                    CR,
+                    PN,
+                    PD,
+                    PM,
+                )
+                if up >= L[i, j]:
+                    if n == cap:
+                        cap *= 2
+                        pc2 = np.empty(cap, np.int32)
+                        pk2 = np.empty(cap, np.int64)
+                        pc2[:n] = pc[:n]
+                        pk2[:n] = pk[:n]
+                        pc = pc2
+                        pk = pk2
+                    pc[n] = c
+                    pk[n] = i * nv + j
+                    n += 1
+                    counts[i * nv + j + 1] += 1
+    start = np.cumsum(counts)
+    fill = start[:-1].copy()
+    cones = np.empty(n, np.int32)
+    for k in range(n):
+        cones[fill[pk[k]]] = pc[k]
+        fill[pk[k]] += 1
+    return start, cones
+
+
+@njit(cache=True, parallel=True)
+def build_raster(
+    ru0,
+    rv0,
+    res,
+    nu,
+    nv,
+    v_lo,
+    v_hi,
+    gu0,
+    gv0,
+    gs,
+    gnu,
+    gnv,
+    gstart,
+    gcones,
+    CP,
+    CR,
+    ENV,
+    PN,
+    PD,
+    PQ,
+    PE1,
+    PE2,
+    PWAV,
+    PCUR,
+):
+    """Raster of the surface (no roughness) at cell centres: height, cone, plane."""
+    H = np.full((nu, nv), np.float32(NEG), dtype=np.float32)
+    AC = np.full((nu, nv), -1, np.int32)
+    AP = np.full((nu, nv), -1, np.int32)
+    for i in prange(nu):
+        u = ru0 + (i + 0.5) * res
+        gi = int(math.floor((u - gu0) / gs))
+        if gi < 0 or gi >= gnu:
+            continue
+        for j in range(nv):
+            v = rv0 + (j + 0.5) * res
+            if v < v_lo or v > v_hi:
+                continue
+            gj = int(math.floor((v - gv0) / gs))
+            if gj < 0 or gj >= gnv:
+                continue
+            k = gi * gnv + gj
+            a = gstart[k]
+            b = gstart[k + 1]
+            h, p, c = eval_cands(
+                u, v, gcones[a:b], b - a, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR
+            )
+            H[i, j] = h
+            AC[i, j] = c
+            AP[i, j] = p
+    return H, AC, AP
+
+
+# ----------------------------------------------------------------------------- casting
+@njit(cache=True)
+def _bilinear(H, ru0, rv0, res, u, v):
+    nu, nv = H.shape
+    x = (u - ru0) / res - 0.5
+    y = (v - rv0) / res - 0.5
+    i = int(math.floor(x))
+    j = int(math.floor(y))
+    if i < 0 or j < 0 or i >= nu - 1 or j >= nv - 1:
+        ii = min(max(int(math.floor(x + 0.5)), 0), nu - 1)
+        jj = min(max(int(math.floor(y + 0.5)), 0), nv - 1)
+        if x < -0.5 or y < -0.5 or x > nu - 0.5 or y > nv - 0.5:
+            return NEG
+        return H[ii, jj]
+    h00 = H[i, j]
+    h10 = H[i + 1, j]
+    h01 = H[i, j + 1]
+    h11 = H[i + 1, j + 1]
+    if h00 < -1e29 or h10 < -1e29 or h01 < -1e29 or h11 < -1e29:
+        return H[min(i + int(x - i >= 0.5), nu - 1), min(j + int(y - j >= 0.5), nv - 1)]
+    fx = x - i
+    fy = y - j
+    return (h00 * (1 - fx) + h10 * fx) * (1 - fy) + (h01 * (1 - fx) + h11 * fx) * fy
+
+
+@njit(cache=True)
+def _gather(AC, ru0, rv0, res, u, v, cands, rad):
+    nu, nv = AC.shape
+    i0 = int(math.floor((u - ru0) / res))
+    j0 = int(math.floor((v - rv0) / res))
+    n = 0
+    for i in range(i0 - rad, i0 + rad + 1):
+        if i < 0 or i >= nu:
+            continue
+        for j in range(j0 - rad, j0 + rad + 1):
+            if j < 0 or j >= nv:
+                continue
+            c = AC[i, j]
+            if c < 0:
+                continue
+            dup = False
+            for k in range(n):
+                if cands[k] == c:
+                    dup = True
+                    break
+            if not dup and n < cands.shape[0]:
+                cands[n] = c
+                n += 1
+    return n
+
+
+@njit(cache=True)
+def _f_exact(t, o, r, cands, nc, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR, PROUGH):
+    u = o[0] + t * r[0]
+    v = o[1] + t * r[1]
+    w = o[2] + t * r[2]
+    h, p, c = eval_cands(u, v, cands, nc, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR)
+    if p >= 0:
+        h += plane_rough(p, u, v, PN, PD, PQ, PE1, PE2, PROUGH)
+    return w - h, p, c
+
+
+@njit(cache=True, parallel=True)
+def cast_face(
+    O,
+    D,
+    H,
+    AC,
+    ru0,
+    rv0,
+    res,
+    wlo,
+    whi,
+    tmax,
+    gz,
+    zmax,
+    CP,
+    CR,
+    ENV,
+    PN,
+    PD,
+    PQ,
+    PE1,
+    PE2,
+    PWAV,
+    PCUR,
+    PROUGH,
+):
+    """Cast rays (face frame) against the rock face and the ground plane.
+
+    Returns ``t`` (inf on a miss), plane (-1 none), cone, kind (KIND_*), normal (face
+    frame). ``gz`` is the up axis in the face frame: ground is gz . x = 0 and points with
+    gz . x > zmax (above the crest) are not rock.
+    """
+    m = O.shape[0]
+    T = np.full(m, np.inf)
+    P = np.full(m, -1, np.int32)
+    C = np.full(m, -1, np.int32)
+    K = np.zeros(m, np.int8)
+    N = np.full((m, 3), np.nan)
+    nu, nv = H.shape
+    ru1 = ru0 + nu * res
+    rv1 = rv0 + nv * res
+    for i in prange(m):
+        o = O[i]
+        r = D[i]
+        cands = np.empty(32, np.int32)
+        nrm = np.empty(3)
+        # --- ray interval inside the face slab and raster box
+        t0 = 0.0
+        t1 = tmax
+        ok = True
+        for ax in range(3):
+            if ax == 0:
+                lo, hi = ru0, ru1
+            elif ax == 1:
+                lo, hi = rv0, rv1
+            else:
+                lo, hi = wlo, whi
+            if abs(r[ax]) < 1e-12:
+                if o[ax] < lo or o[ax] > hi:
+                    ok = False
+            else:
+                ta = (lo - o[ax]) / r[ax]
+                tb = (hi - o[ax]) / r[ax]
+                if ta > tb:
+                    ta, tb = tb, ta
+                t0 = max(t0, ta)
+                t1 = min(t1, tb)
+        tf = np.inf
+        pf = -1
+        cf = -1
+        if ok and t1 > t0:
+            ruv = math.sqrt(r[0] * r[0] + r[1] * r[1])
+            dt = min(0.5 * res / max(ruv, 1e-9), 0.25)
+            t = t0
+            tprev = t0
+            nstep = int((t1 - t0) / dt) + 2
+            for s in range(nstep):
+                t = min(t0 + s * dt, t1)
+                u = o[0] + t * r[0]
+                v = o[1] + t * r[1]
+                w = o[2] + t * r[2]
+                hr = _bilinear(H, ru0, rv0, res, u, v)
+                f = w - hr
+                if f <= 0.0 and s > 0:
+                    # exact refinement in [tprev, t]
+                    tm = 0.5 * (tprev + t)
+                    nc = _gather(AC, ru0, rv0, res, o[0] + tm * r[0], o[1] + tm * r[1], cands, 2)
+                    if True:
+                        ta = tprev
+                        tb = t
+                        fa, pa, ca = _f_exact(
+                            ta,
+                            o,
+                            r,
+                            cands,
+                            nc,
+                            CP,
+                            CR,
+                            ENV,
+                            PN,
+                            PD,
+                            PQ,
+                            PE1,
+                            PE2,
+                            PWAV,
+                            PCUR,
+                            PROUGH,
+                        )
+                        fb, pb, cb = _f_exact(
+                            tb,
+                            o,
+                            r,
+                            cands,
+                            nc,
+                            CP,
+                            CR,
+                            ENV,
+                            PN,
+                            PD,
+                            PQ,
+                            PE1,
+                            PE2,
+                            PWAV,
+                            PCUR,
+                            PROUGH,
+                        )
+                        back = 0
+                        while fa <= 0.0 and back < 3:
+                            tb = ta
+                            fb = fa
+                            ta = ta - dt
+                            fa, pa, ca = _f_exact(
+                                ta,
+                                o,
+                                r,
+                                cands,
+                                nc,
+                                CP,
+                                CR,
+                                ENV,
+                                PN,
+                                PD,
+                                PQ,
+                                PE1,
+                                PE2,
+                                PWAV,
+                                PCUR,
+                                PROUGH,
+                            )
+                            back += 1
+                        if fa > 0.0 and fb <= 0.0:
+                            side = 0
+                            for _it in range(60):
+                                tc = (ta * fb - tb * fa) / (fb - fa)
+                                if not (tc > ta and tc < tb):
+                                    tc = 0.5 * (ta + tb)
+                                fc, pc, cc = _f_exact(
+                                    tc,
+                                    o,
+                                    r,
+                                    cands,
+                                    nc,
+                                    CP,
+                                    CR,
+                                    ENV,
+                                    PN,
+                                    PD,
+                                    PQ,
+                                    PE1,
+                                    PE2,
+                                    PWAV,
+                                    PCUR,
+                                    PROUGH,
+                                )
+                                if fc > 0.0:
+                                    ta = tc
+                                    fa = fc
+                                    if side == 1:
+                                        fb *= 0.5
+                                    side = 1
+                                else:
+                                    tb = tc
+                                    fb = fc
+                                    if side == -1:
+                                        fa *= 0.5
+                                    side = -1
+                                if tb - ta < 1e-8 or abs(fc) < 1e-9:
+                                    break
+                            tf = tb
+                            fe, pf, cf = _f_exact(
+                                tf,
+                                o,
+                                r,
+                                cands,
+                                nc,
+                                CP,
+                                CR,
+                                ENV,
+                                PN,
+                                PD,
+                                PQ,
+                                PE1,
+                                PE2,
+                                PWAV,
+                                PCUR,
+                                PROUGH,
+                            )
+                            if abs(fe) > JUMP_TOL:
+                                pf = OVERHANG  # the ray met a step wall under an overhang
+                            break
+                    # spurious raster crossing: keep marching
+                tprev = t
+                if t >= t1:
+                    break
+        # --- crest clip and ground
+        gr = gz[0] * r[0] + gz[1] * r[1] + gz[2] * r[2]
+        go = gz[0] * o[0] + gz[1] * o[1] + gz[2] * o[2]
+        if tf < np.inf and go + tf * gr > zmax:
+            tf = np.inf
+            pf = -1
+        tg = np.inf
+        if gr < -1e-12:
+            tg = -go / gr
+            if tg < 0:
+                tg = np.inf
+        if tg < tf and tg < tmax:
+            T[i] = tg
+            K[i] = KIND_GROUND
+            for k in range(3):
+                N[i, k] = gz[k]
+        elif tf < np.inf:
+            T[i] = tf
+            u = o[0] + tf * r[0]
+            v = o[1] + tf * r[1]
+            if pf >= 0:
+                P[i] = pf
+                C[i] = cf
+                K[i] = KIND_JOINT
+                plane_normal(pf, u, v, PN, PD, PQ, PE1, PE2, PWAV, PCUR, PROUGH, nrm)
+            elif pf == FILL:
+                K[i] = KIND_BREAK
+                s_ = ENV[0] * math.sin(ENV[1] * u + ENV[2] * v + ENV[3])
+                nrm[0] = s_ * ENV[1]
+                nrm[1] = s_ * ENV[2]
+                nrm[2] = 1.0
+                q_ = math.sqrt(nrm[0] ** 2 + nrm[1] ** 2 + 1.0)
+                for k in range(3):
+                    nrm[k] /= q_
+            else:
+                # overhang step wall: vertical in w, facing the ray
+                K[i] = KIND_BREAK
+                q_ = math.sqrt(r[0] * r[0] + r[1] * r[1]) + 1e-12
+                nrm[0] = -r[0] / q_
+                nrm[1] = -r[1] / q_
+                nrm[2] = 0.0
+            for k in range(3):
+                N[i, k] = nrm[k]
+    return T, P, C, K, N
+
+
+@njit(cache=True, parallel=True)
+def cast_slots(O, D, T, K, N, P, SN, SD, SA, SQ, ST, SL, SDEP):
+    """Open joints: slabs 0 < n.x - d < a (|(x-q).t| < L/2, depth SDEP) cut into the face.
+
+    A ray whose face hit falls in a slot continues to a wall (kind WALL, P = -2 - 2*slot
+    for wall A at s = 0, -3 - 2*slot for wall B at s = a) or the slot bottom.
+    Updates T, K, N, P in place.
+    """
+    m = O.shape[0]
+    ns = SN.shape[0]
+    for i in prange(m):
+        if K[i] != KIND_JOINT:
+            continue
+        t = T[i]
+        x0 = O[i, 0] + t * D[i, 0]
+        x1 = O[i, 1] + t * D[i, 1]
+        x2 = O[i, 2] + t * D[i, 2]
+        for s in range(ns):
+            sv = SN[s, 0] * x0 + SN[s, 1] * x1 + SN[s, 2] * x2 - SD[s]
+            if sv <= 0.0 or sv >= SA[s]:
+                continue
+            tau = (
+                (x0 - SQ[s, 0]) * ST[s, 0] + (x1 - SQ[s, 1]) * ST[s, 1] + (x2 - SQ[s, 2]) * ST[s, 2]
+            )
+            if abs(tau) > 0.5 * SL[s]:
+                continue
+            nr = SN[s, 0] * D[i, 0] + SN[s, 1] * D[i, 1] + SN[s, 2] * D[i, 2]
+            tw = np.inf
+            wall = 0
+            if nr < -1e-12:
+                tw = t - sv / nr
+                wall = 0
+            elif nr > 1e-12:
+                tw = t + (SA[s] - sv) / nr
+                wall = 1
+            rw = -D[i, 2]
+            tb = t + SDEP[s] / rw if rw > 1e-9 else np.inf
+            if tw <= tb:
+                T[i] = tw
+                K[i] = KIND_WALL
+                P[i] = -2 - 2 * s - wall
+                sg = 1.0 if wall == 0 else -1.0
+                for k in range(3):
+                    N[i, k] = sg * SN[s, k]
+            else:
+                T[i] = tb
+                K[i] = KIND_SLOTBOT
+                P[i] = -1
+                N[i, 0] = 0.0
+                N[i, 1] = 0.0
+                N[i, 2] = 1.0
+            break
+
+
+@njit(cache=True, parallel=True)
+def cast_spheres(O, D, T, K, N, P, SC, SR, SK, bu0, bv0, bs, bnu, bnv, bstart, bidx, swlo, swhi):
+    """Rubble blobs and vegetation tufts (unions of spheres, binned on (u, v)).
+
+    Updates T, K, N, P in place where a sphere is hit before the current hit; P becomes
+    -1 and K the sphere's kind.
+    """
+    m = O.shape[0]
+    for i in prange(m):
+        o = O[i]
+        r = D[i]
+        tcur = T[i]
+        # t range inside the sphere slab
+        if abs(r[2]) < 1e-12:
+            continue
+        ta = (swhi - o[2]) / r[2]
+        tb = (swlo - o[2]) / r[2]
+        if ta > tb:
+            ta, tb = tb, ta
+        ta = max(ta, 0.0)
+        tb = min(tb, tcur if tcur < np.inf else tb)
+        if tb < ta:
+            continue
+        ua = o[0] + ta * r[0]
+        ub = o[0] + tb * r[0]
+        va = o[1] + ta * r[1]
+        vb = o[1] + tb * r[1]
+        i0 = max(0, int(math.floor((min(ua, ub) - bu0) / bs)))
+        i1 = min(bnu - 1, int(math.floor((max(ua, ub) - bu0) / bs)))
+        j0 = max(0, int(math.floor((min(va, vb) - bv0) / bs)))
+        j1 = min(bnv - 1, int(math.floor((max(va, vb) - bv0) / bs)))
+        best = tcur
+        bsph = -1
+        for bi in range(i0, i1 + 1):
+            for bj in range(j0, j1 + 1):
+                k = bi * bnv + bj
+                for q in range(bstart[k], bstart[k + 1]):
+                    sidx = bidx[q]
+                    c0 = o[0] - SC[sidx, 0]
+                    c1 = o[1] - SC[sidx, 1]
+                    c2 = o[2] - SC[sidx, 2]
+                    bq = c0 * r[0] + c1 * r[1] + c2 * r[2]
+                    cq = c0 * c0 + c1 * c1 + c2 * c2 - SR[sidx] * SR[sidx]
+                    disc = bq * bq - cq
+                    if disc < 0.0:
+                        continue
+                    th = -bq - math.sqrt(disc)
+                    if th > 0.0 and th < best:
+                        best = th
+                        bsph = sidx
+        if bsph >= 0:
+            T[i] = best
+            K[i] = SK[bsph]
+            P[i] = -1
+            for k in range(3):
+                N[i, k] = (o[k] + best * r[k] - SC[bsph, k]) / SR[bsph]
+
+
+@njit(cache=True, parallel=True)
+def assign_facets(U, V, P, FR, ru0, rv0, res, comp_plane, rad):
+    """Facet (connected exposure) of hits on plane P at (U, V) from the component raster."""
+    m = U.shape[0]
+    out = np.full(m, -1, np.int32)
+    nu, nv = FR.shape
+    for i in prange(m):
+        p = P[i]
+        if p < 0:
+            continue
+        i0 = int(math.floor((U[i] - ru0) / res))
+        j0 = int(math.floor((V[i] - rv0) / res))
+        best = -1
+        bd = 1 << 30
+        for di in range(-rad, rad + 1):
+            ii = i0 + di
+            if ii < 0 or ii >= nu:
+                continue
+            for dj in range(-rad, rad + 1):
+                jj = j0 + dj
+                if jj < 0 or jj >= nv:
+                    continue
+                f = FR[ii, jj]
+                if f >= 0 and comp_plane[f] == p:
+                    dd = di * di + dj * dj
+                    if dd < bd:
+                        bd = dd
+                        best = f
+        out[i] = best
+    return out
+
+
+@njit(cache=True, parallel=True)
+def surface_points(U, V, AC, ru0, rv0, res, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR, PROUGH):
+    """Exact surface height (with roughness) and plane at (U, V) (local candidate cones)."""
+    m = U.shape[0]
+    W = np.full(m, np.nan)
+    PL = np.full(m, -1, np.int32)
+    for i in prange(m):
+        cands = np.empty(32, np.int32)
+        nc = _gather(AC, ru0, rv0, res, U[i], V[i], cands, 2)
+        h, p, c = eval_cands(U[i], V[i], cands, nc, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR)
+        if p >= 0:
+            W[i] = h + plane_rough(p, U[i], V[i], PN, PD, PQ, PE1, PE2, PROUGH)
+            PL[i] = p
+    return W, PL

@@ -1,0 +1,201 @@
+"""Tests of the synthetic site generator: truth self-consistency and determinism."""
+
+from __future__ import annotations
+
+import hashlib
+
+import laspy
+import numpy as np
+import pandas as pd
+import pytest
+
+from jointmap.errors import ConfigError
+from jointmap.synth import SCENARIOS, generate_site
+from jointmap.synth.orient import angle_between_axes, normal_from_dip
+from jointmap.synth.roughness import Z2_SAMPLE_INTERVAL_M, jrc_from_z2, z2
+
+N = 20000
+RES = 0.06  # coarse facet raster keeps the tests fast
+SEEDS = (3, 11)
+
+
+def _site(tmp_path_factory, name, seed, n=N):
+    out = tmp_path_factory.mktemp(f"{name}_{seed}_{n}")
+    info = generate_site(name, n_points=n, seed=seed, out_dir=out, res=RES)
+    las = laspy.read(info.cloud)
+    pts = pd.read_parquet(info.truth_dir / "points.parquet")
+    fac = pd.read_parquet(info.truth_dir / "facets.parquet")
+    sets = pd.read_parquet(info.truth_dir / "sets.parquet")
+    return info, las, pts, fac, sets
+
+
+_CACHE: dict = {}
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    def get(name, seed):
+        key = (name, seed)
+        if key not in _CACHE:
+            _CACHE[key] = _site(tmp_path_factory, name, seed)
+        return _CACHE[key]
+
+    return get
+
+
+def test_at_least_three_distinct_scenarios():
+    assert len(SCENARIOS) >= 3
+    for sc in SCENARIOS.values():
+        assert len(sc.sets) >= 3
+    assert len({sc.lithology for sc in SCENARIOS.values()}) >= 3
+
+
+def test_unknown_scenario_and_too_few_points(tmp_path):
+    with pytest.raises(ConfigError) as e:
+        generate_site("marble_dream", n_points=5000, seed=1, out_dir=tmp_path)
+    for name in SCENARIOS:
+        assert name in str(e.value)
+    with pytest.raises(ConfigError):
+        generate_site("limestone_blocky", n_points=999, seed=1, out_dir=tmp_path)
+
+
+def test_jrc_formula_hand_example():
+    # triangle profile of slope +-s: every finite difference is +-s, so Z2 = s exactly
+    s = 0.2
+    x = np.arange(200) * Z2_SAMPLE_INTERVAL_M
+    period = 20
+    tri = np.where((np.arange(200) // (period // 2)) % 2 == 0, 1.0, -1.0)
+    z = np.concatenate([[0.0], np.cumsum(tri[:-1] * s * Z2_SAMPLE_INTERVAL_M)])
+    assert z2(z, detrend=False) == pytest.approx(s, rel=1e-12)
+    assert float(jrc_from_z2(s)) == pytest.approx(32.2 + 32.47 * np.log10(0.2), abs=1e-9)
+    # sine of amplitude a, wavelength L sampled finely: Z2 -> a 2 pi / L / sqrt(2)
+    a, L = 0.5e-3, 0.05
+    xs = np.arange(0, 1.0, Z2_SAMPLE_INTERVAL_M)
+    zs = a * np.sin(2 * np.pi * xs / L)
+    fd = 2 * np.sin(np.pi * Z2_SAMPLE_INTERVAL_M / L) / Z2_SAMPLE_INTERVAL_M
+    assert z2(zs, detrend=False) == pytest.approx(a * fd / np.sqrt(2), rel=1e-2)
+    _ = x
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+@pytest.mark.parametrize("seed", SEEDS)
+def test_site_truth_consistent(site, name, seed):
+    info, las, pts, fac, sets = site(name, seed)
+    sc = SCENARIOS[name]
+    # exactly n points, truth rows in cloud order
+    assert len(las.points) == N == info.n_points
+    assert len(pts) == N
+    assert (pts["point_index"].to_numpy() == np.arange(N)).all()
+    # UTM-sized coordinates, exact to the LAS scale
+    x, y, z = np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)
+    assert abs(np.median(x) - sc.origin[0]) < 200 and abs(np.median(y) - sc.origin[1]) < 200
+    assert las.header.scales[0] <= 1e-4
+    # truth is not in the cloud
+    assert not {"facet_id", "set_id", "kind"} & set(las.point_format.dimension_names)
+    # orientation columns consistent with the normal (DESIGN.md formulae)
+    n = fac[["nx", "ny", "nz"]].to_numpy()
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    assert (n[:, 2] >= -1e-12).all()
+    assert np.allclose(fac["dip"], np.degrees(np.arccos(np.clip(n[:, 2], -1, 1))), atol=1e-6)
+    dd = np.degrees(np.arctan2(n[:, 0], n[:, 1])) % 360
+    diff = (fac["dip_direction"] - dd + 180) % 360 - 180
+    assert np.allclose(diff[fac["dip"] > 0.5], 0.0, atol=1e-6)
+    c = fac[["centroid_x", "centroid_y", "centroid_z"]].to_numpy()
+    assert np.allclose((n * c).sum(1) + fac["d"], 0.0, atol=1e-6)
+    # the noisy points of each facet fit its truth plane within noise + roughness + waviness
+    xyz = np.stack([x, y, z], axis=1)
+    fid = pts["facet_id"].to_numpy()
+    sigma_max = sc.sigma_max_mm * 1e-3
+    checked = 0
+    for row in fac[fac["n_points"] >= 30].itertuples():
+        p = xyz[fid == row.facet_id]
+        nn = np.array([row.nx, row.ny, row.nz])
+        res = (p - c[fac.index.get_loc(row.Index)]) @ nn
+        rms = np.sqrt(np.mean(res**2))
+        allow = (
+            3 * sigma_max
+            + 2 * row.waviness_amplitude_m
+            + 1e-3 * np.nan_to_num(row.roughness_rms_mm)
+            + 0.02
+        )
+        if np.isfinite(row.curvature_radius_m):
+            allow += row.trace_length_m**2 / (8 * row.curvature_radius_m)
+        assert rms < allow, (row.facet_id, rms, allow)
+        checked += 1
+    assert checked >= 3
+    # set means near the configured means (within sampling error of a Fisher mean)
+    for srow in sets.itertuples():
+        spec = sc.sets[srow.set_id]
+        if srow.n_facets < 3:
+            continue
+        ang = float(
+            angle_between_axes(
+                normal_from_dip(srow.dip, srow.dip_direction),
+                normal_from_dip(spec.dip, spec.dip_direction),
+            )
+        )
+        a95 = 140.0 / np.sqrt(spec.fisher_k * srow.n_facets)
+        assert ang < max(4.0, 2.5 * a95), (srow.name, ang)
+    # spacing recomputed independently from facets.parquet
+    for srow in sets.itertuples():
+        f = fac[fac["set_id"] == srow.set_id]
+        if f["joint_id"].nunique() < 2:
+            continue
+        m = normal_from_dip(srow.dip, srow.dip_direction)
+        off = {}
+        for j, g in f.groupby("joint_id"):
+            cc = g[["centroid_x", "centroid_y", "centroid_z"]].to_numpy() - c.mean(0)
+            off[j] = np.average(cc @ m, weights=g["area_m2"])
+        gaps = np.diff(np.sort(list(off.values())))
+        assert srow.spacing_mean_m == pytest.approx(gaps.mean(), rel=1e-6)
+        assert 0.2 * srow.spacing_config_m < srow.spacing_mean_m < 5 * srow.spacing_config_m
+    # open joints: two parallel walls, separation = aperture
+    walls = fac[fac["pair_facet_id"] >= 0]
+    for row in walls.itertuples():
+        other = fac[fac["facet_id"] == row.pair_facet_id].iloc[0]
+        n1 = np.array([row.nx, row.ny, row.nz])
+        n2 = other[["nx", "ny", "nz"]].to_numpy(float)
+        assert float(angle_between_axes(n1, n2)) < 1e-6
+        sep = abs(row.d - other["d"] * np.sign(n1 @ n2))
+        assert sep * 1000 == pytest.approx(row.aperture_mm, rel=1e-6, abs=1e-4)
+        assert other["aperture_mm"] == row.aperture_mm
+    # JRC: within the Barton range; near the configured range on facets that face the
+    # scanner (on facets oblique to the face the height-field roughness is sheared)
+    jr = fac["jrc"].to_numpy()
+    assert ((jr[np.isfinite(jr)] >= 0) & (jr[np.isfinite(jr)] <= 20)).all()
+    face_n = normal_from_dip(sc.slope_dip, sc.slope_dip_direction)
+    frontal = np.isfinite(jr) & (angle_between_axes(n, face_n) < 25)
+    for sid, g in fac[frontal].groupby("set_id"):
+        lo, hi = sc.sets[sid].jrc
+        if len(g) >= 3:
+            assert lo - 4 < np.median(g["jrc"]) < hi + 4
+    # kinds: facets carry a facet id, others do not
+    kind = pts["kind"].astype(str).to_numpy()
+    assert (fid[kind != "facet"] == -1).all()
+    assert (fid[kind == "facet"] >= 0).all()
+    assert np.isin(fid[fid >= 0], fac["facet_id"]).all()
+    assert (kind == "outlier").sum() == round(sc.outlier_share * N)
+
+
+def _digest(info):
+    h = hashlib.sha256()
+    las = laspy.read(info.cloud)
+    h.update(
+        np.asarray(las.X).tobytes()
+        + np.asarray(las.Y).tobytes()
+        + np.asarray(las.Z).tobytes()
+        + np.asarray(las.intensity).tobytes()
+    )
+    for t in ("points", "facets", "sets"):
+        df = pd.read_parquet(info.truth_dir / f"{t}.parquet")
+        h.update(pd.util.hash_pandas_object(df, index=False).to_numpy().tobytes())
+    return h.hexdigest()
+
+
+def test_deterministic_by_seed(site, tmp_path):
+    name = "granite_steep"
+    info_a = site(name, SEEDS[0])[0]
+    info_b = generate_site(name, n_points=N, seed=SEEDS[0], out_dir=tmp_path / "b", res=RES)
+    assert _digest(info_a) == _digest(info_b)
+    info_c = site(name, SEEDS[1])[0]
+    assert _digest(info_a) != _digest(info_c)
