@@ -1,4 +1,4 @@
-"""Shared fixtures: small synthetic sites generated once per test session."""
+"""Shared test helpers: tool paths, running the workflow, site-table rows of synthetic sites."""
 
 from __future__ import annotations
 
@@ -7,8 +7,6 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
-
-import pytest
 
 from jointmap.config import REPO_ROOT
 
@@ -38,11 +36,20 @@ def run_snakemake(workdir: Path, *args: str, timeout: int = 600) -> subprocess.C
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
 
 
-@pytest.fixture(scope="session")
-def small_site(tmp_path_factory) -> Path:
-    """A 40 000-point synthetic site (first scenario, seed 3) with truth, generated once."""
-    from jointmap.synth import SCENARIOS, generate_site
+EXAMPLE_SITE = REPO_ROOT / "resources" / "example_site"
 
-    out = tmp_path_factory.mktemp("sites") / "small"
-    generate_site(sorted(SCENARIOS)[0], n_points=40_000, seed=3, out_dir=out)
-    return out
+
+def site_row(site_dir: Path, name: str) -> dict:
+    """A site-table row for a synthetic site folder (cloud + truth + site.yaml)."""
+    import yaml
+
+    doc = yaml.safe_load((site_dir / "site.yaml").read_text())
+    cloud = next(p for p in (site_dir / "cloud.laz", site_dir / "cloud.las") if p.exists())
+    return {
+        "site": name,
+        "cloud": str(cloud),
+        "truth": str(site_dir / "truth"),
+        "slope_dip_direction": doc["slope"]["dip_direction"],
+        "slope_dip": doc["slope"]["dip"],
+        "friction_angle": doc["friction_angle"],
+    }

@@ -1,57 +1,87 @@
-"""The Snakemake workflow end to end on a small synthetic site (real runs, not dry runs)."""
+"""The Snakemake workflow end to end on the shipped example site (real runs, not dry runs)."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
-import yaml
-from conftest import run_snakemake
+import pytest
+from conftest import EXAMPLE_SITE, run_snakemake, site_row
 
 from jointmap.cli import write_site_table
 from jointmap.io import read_cloud, read_provenance
 
+STAGE_FILES = [
+    "cloud.laz",
+    "cloud_stats.parquet",
+    "segment/labels.laz",
+    "segment/planes.parquet",
+    "analyse/sets.parquet",
+    "analyse/spacing.parquet",
+    "analyse/kinematics.parquet",
+    "analyse/wedges.parquet",
+    "analyse/stereonet.svg",
+    "export/planes.csv",
+    "export/dips.csv",
+    "export/3dec_joints.dat",
+    "export/udec_joints.dat",
+    "export/planes.ply",
+    "evaluate/metrics.json",
+    "report/report.html",
+]
 
-def _site_row(site_dir, name="alpha"):
-    doc = yaml.safe_load((site_dir / "site.yaml").read_text())
-    return {
-        "site": name,
-        "cloud": str(site_dir / "cloud.las"),
-        "truth": str(site_dir / "truth"),
-        "slope_dip_direction": doc["slope_dip_direction"],
-        "slope_dip": doc["slope_dip"],
-        "friction_angle": doc["friction_angle"],
-    }
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """One full run on the example site with another site table and results folder."""
+    d = tmp_path_factory.mktemp("wf")
+    write_site_table(d / "my_sites.tsv", [site_row(EXAMPLE_SITE, "alpha")])
+    res = run_snakemake(d, "--config", "sites=my_sites.tsv", "results=out")
+    assert res.returncode == 0, res.stderr[-4000:]
+    return d
 
 
-def test_ingest_through_snakemake_with_other_site_table(tmp_path, small_site):
-    write_site_table(tmp_path / "my_sites.tsv", [_site_row(small_site)])
-    res = run_snakemake(tmp_path, "--config", "sites=my_sites.tsv", "results=out")
-    assert res.returncode == 0, res.stderr[-3000:]
-    cloud = tmp_path / "out" / "alpha" / "cloud.laz"
-    stats = tmp_path / "out" / "alpha" / "cloud_stats.parquet"
-    assert cloud.is_file() and stats.is_file()
-    assert (tmp_path / "logs" / "alpha" / "ingest.log").is_file()
-    assert (tmp_path / "benchmarks" / "alpha" / "ingest.tsv").is_file()
+def test_every_stage_output_written(run_dir):
+    for rel in STAGE_FILES:
+        assert (run_dir / "out" / "alpha" / rel).is_file(), rel
+    for stage in ("ingest", "segment", "analyse", "export", "evaluate", "report"):
+        assert (run_dir / "logs" / "alpha" / f"{stage}.log").is_file(), stage
+        assert (run_dir / "benchmarks" / "alpha" / f"{stage}.tsv").is_file(), stage
+    # no temporary files left behind anywhere
+    leftovers = [p for p in (run_dir / "out").rglob("*") if ".tmp" in p.name]
+    assert leftovers == []
 
-    src = read_cloud(small_site / "cloud.las")
-    out = read_cloud(cloud)
+
+def test_ingest_keeps_every_point_in_order(run_dir):
+    src = read_cloud(next(EXAMPLE_SITE.glob("cloud.la*")))
+    out = read_cloud(run_dir / "out" / "alpha" / "cloud.laz")
     assert len(out.xyz) == len(src.xyz)
     np.testing.assert_array_equal(out.dims["point_id"], np.arange(len(src.xyz), dtype=np.uint64))
     assert np.abs(out.xyz - src.xyz).max() <= 5e-4
-    df = pd.read_parquet(stats)
-    assert int(df["n_points"].iloc[0]) == len(src.xyz)
-    prov = read_provenance(stats)
-    assert prov["stage"] == "ingest"
+    stats = run_dir / "out" / "alpha" / "cloud_stats.parquet"
+    assert int(pd.read_parquet(stats)["n_points"].iloc[0]) == len(src.xyz)
+    assert read_provenance(stats)["stage"] == "ingest"
+    labels = read_cloud(run_dir / "out" / "alpha" / "segment" / "labels.laz")
+    assert len(labels.xyz) == len(src.xyz)
 
-    # A second run has nothing to do.
-    again = run_snakemake(tmp_path, "--config", "sites=my_sites.tsv", "results=out")
+
+def test_evaluation_and_report(run_dir):
+    m = json.loads((run_dir / "out" / "alpha" / "evaluate" / "metrics.json").read_text())
+    assert m["n_points"] == 30_000 and m["jointmap"]["stage"] == "evaluate"
+    assert 0.0 <= m["recall"] <= 1.0
+    html = (run_dir / "out" / "alpha" / "report" / "report.html").read_text()
+    assert "alpha" in html and "<svg" in html
+
+
+def test_rerun_has_nothing_to_do(run_dir):
+    again = run_snakemake(run_dir, "--config", "sites=my_sites.tsv", "results=out")
     assert again.returncode == 0
     assert "Nothing to be done" in again.stdout + again.stderr
 
 
-def test_bad_site_table_stops_before_any_rule(tmp_path, small_site):
-    row = _site_row(small_site, name="bad site")
-    write_site_table(tmp_path / "sites.tsv", [row])
+def test_bad_site_table_stops_before_any_rule(tmp_path):
+    write_site_table(tmp_path / "sites.tsv", [site_row(EXAMPLE_SITE, "bad site")])
     res = run_snakemake(tmp_path, "--config", "sites=sites.tsv", "results=out")
     assert res.returncode != 0
     lines = [ln for ln in res.stderr.splitlines() if ln.startswith("jointmap: config error:")]
@@ -60,9 +90,23 @@ def test_bad_site_table_stops_before_any_rule(tmp_path, small_site):
     assert not (tmp_path / "out").exists()
 
 
-def test_bad_config_value_stops_before_any_rule(tmp_path, small_site):
-    write_site_table(tmp_path / "sites.tsv", [_site_row(small_site)])
+def test_bad_config_value_stops_before_any_rule(tmp_path):
+    write_site_table(tmp_path / "sites.tsv", [site_row(EXAMPLE_SITE, "alpha")])
     res = run_snakemake(tmp_path, "--config", "sites=sites.tsv", "results=out", "seed=-4")
     assert res.returncode != 0
     assert "jointmap: config error: config: key 'seed': bad value -4 (allowed: >= 0" in res.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_site_with_bad_cloud_fails_with_one_line_in_log(tmp_path):
+    bad = tmp_path / "broken.las"
+    bad.write_bytes(b"LASF" + b"\0" * 50)
+    row = site_row(EXAMPLE_SITE, "beta") | {"cloud": str(bad), "truth": ""}
+    write_site_table(tmp_path / "sites.tsv", [row])
+    res = run_snakemake(tmp_path, "--config", "sites=sites.tsv", "results=out")
+    assert res.returncode != 0
+    log = (tmp_path / "logs" / "beta" / "ingest.log").read_text()
+    errors = [ln for ln in log.splitlines() if "ingest: error:" in ln]
+    assert len(errors) == 1 and "broken.las" in errors[0]
+    assert "Traceback" not in log
+    assert not (tmp_path / "out" / "beta" / "cloud.laz").exists()

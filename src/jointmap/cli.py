@@ -151,7 +151,7 @@ def _demo_site(workdir: Path, points: int, seed: int) -> dict:
         )
     if reuse:
         doc = yaml.safe_load(meta.read_text(encoding="utf-8"))
-        slope = (doc["slope_dip_direction"], doc["slope_dip"], doc["friction_angle"])
+        slope = (doc["slope"]["dip_direction"], doc["slope"]["dip"], doc["friction_angle"])
         logger.info("demo site %s is up to date", site_dir)
     else:
         logger.info("generating demo site (%s, %d points, seed %d)", DEMO_SCENARIO, points, seed)

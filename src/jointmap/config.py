@@ -251,7 +251,7 @@ def load_sites(path: str | Path) -> list[Site]:
                 resolved[col] = None
                 continue
             p = Path(value).expanduser()
-            p = p if p.is_absolute() else base / p
+            p = (p if p.is_absolute() else base / p).resolve()
             if col in _DIR_COLUMNS:
                 ok = p.is_dir()
                 what = "folder"
