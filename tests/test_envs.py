@@ -30,7 +30,9 @@ def test_requirements_pinned_and_in_constraints():
     for name in ("snakemake", "pycolmap", "kiss-icp", "open3d", "pdal", "laspy", "lazrs"):
         assert name in reqs, name
     for name, version in reqs.items():
-        assert cons.get(name) == version, f"{name}: requirements {version}, constraints {cons.get(name)}"
+        assert cons.get(name) == version, (
+            f"{name}: requirements {version}, constraints {cons.get(name)}"
+        )
 
 
 def test_conda_env_matches_pip_pins():
