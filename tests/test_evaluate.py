@@ -99,3 +99,26 @@ def test_evaluate_no_prediction_is_flagged_not_crashing():
     assert m["recall"] == 0.0
     assert math.isnan(m["precision"]) and math.isnan(m["dip_rmse_deg"])
     assert "no matches" in m["flags"]
+
+
+def test_truth_rois_boxes_missed_and_false():
+    from jointmap.evaluate.truth_rois import truth_rois
+
+    rng = np.random.default_rng(0)
+    # 20 facets: 1 m squares on a horizontal plane, 2 m apart, 400 points each
+    xyz, fid = [], []
+    for f in range(20):
+        p = rng.uniform(0, 1, (400, 3)) * [1, 1, 0] + [2.0 * f, 0, 0]
+        xyz.append(p)
+        fid.append(np.full(400, f))
+    xyz = np.vstack(xyz) + [500_000, 4_000_000, 50]
+    fid = np.concatenate(fid)
+    rois, info = truth_rois(xyz, fid, margin_m=0.1, miss_share=0.1, false_share=0.1, seed=1)
+    assert info["n_missed"] == 2 and info["n_false"] == 2 and info["n_true"] == 18
+    assert len(rois) == 20
+    covered = set(np.concatenate(rois[:18]).tolist())
+    for f in range(20):
+        seen = np.isin(np.flatnonzero(fid == f), list(covered)).all()
+        assert seen == (f not in info["missed_facets"])
+    # a true box holds its whole facet and nothing of the neighbours 1 m away
+    assert all(len(np.unique(fid[r])) == 1 and len(r) == 400 for r in rois[:18])
