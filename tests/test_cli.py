@@ -84,3 +84,23 @@ def test_check_config_bad_table(tmp_path):
     )
     line = _error_line(_cli("check-config", "--sites", str(p)))
     assert "site 'a': column 'cloud': file not found" in line
+
+
+def test_audit_flags_stale_and_foreign_files(tmp_path):
+    rng = np.random.default_rng(1)
+    xyz = np.column_stack([rng.uniform(0, 5, 3000), rng.uniform(0, 5, 3000), np.zeros(3000)])
+    src = write_cloud(tmp_path / "in.las", xyz + [500_000, 4_000_000, 10])
+    site = tmp_path / "results" / "s1"
+    res = _cli(
+        "ingest", str(src), "--out-cloud", str(site / "cloud.laz"),
+        "--out-stats", str(site / "cloud_stats.parquet"),
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    ok = _cli("audit", str(site))
+    assert ok.returncode == 0 and "current" in ok.stdout
+    pd.DataFrame({"a": [1]}).to_parquet(site / "foreign.parquet")
+    write_cloud(src, xyz + [500_000, 4_000_000, 11])  # the input changed since
+    bad = _cli("audit", str(site))
+    assert bad.returncode == 1
+    assert "cloud.laz: stale" in bad.stdout
+    assert "foreign.parquet: no provenance" in bad.stdout

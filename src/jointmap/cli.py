@@ -100,6 +100,24 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_audit(args: argparse.Namespace) -> int:
+    from jointmap.report.stage import provenance_table
+
+    root = Path(args.results)
+    if not root.is_dir():
+        raise JointmapError(f"{root}: results folder not found")
+    table = provenance_table(root)
+    if table.empty:
+        print(f"{root}: no jointmap outputs found")
+        return 1
+    cols = ["file", "stage", "version", "config_hash", "status"]
+    print(table[cols].to_string(index=False))
+    bad = table[table["status"] != "current"]
+    for row in bad.itertuples(index=False):
+        print(f"{row.file}: {row.status}" + (f" ({row.inputs})" if row.inputs else ""))
+    return 1 if len(bad) else 0
+
+
 def _cmd_synth(args: argparse.Namespace) -> int:
     from jointmap.synth import generate_site
 
@@ -273,6 +291,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=_cmd_evaluate)
 
     add_wedge_parser(sub)
+
+    q = sub.add_parser(
+        "audit", help="list a site's outputs with provenance; flag stale or foreign files"
+    )
+    q.add_argument("results", help="results/<site> folder")
+    q.set_defaults(func=_cmd_audit)
 
     q = sub.add_parser("synth", help="generate a synthetic slope site with ground truth")
     q.add_argument("--scenario", required=True, help="scenario name (see jointmap.synth)")
