@@ -1,10 +1,16 @@
 """Numba kernels of the surface model (face frame: u along strike, v up the face, w out).
 
 The rock face is a height field ``w = h(u, v)``: the upper envelope (max) of block "cones",
-each cone the lower envelope (min) of its bounding joint planes, each plane displaced along
-its normal by waviness + curvature (in the max/min) and roughness (added for the winning
-plane). Plane ``p``: ``n . x = d`` (face frame), in-plane coordinates
-``p1 = (x - q) . e1``, ``p2 = (x - q) . e2`` of the undisplaced plane point above (u, v).
+each cone the lower envelope (min) of its bounding joint planes. Each plane is displaced
+by waviness + curvature (a height change of the undisplaced plane point above (u, v), used
+in the max/min) and by roughness (for the winning plane) along the plane's own normal: the
+rough surface is ``n . x - d = dl + r(p1(x), p2(x))`` with the roughness field evaluated
+at the in-plane coordinates of the surface point itself, so profiles in the plane have
+the configured JRC whatever the plane's angle to the face. Plane ``p``: ``n . x = d``
+(face frame), in-plane coordinates ``p1 = (x - q) . e1``, ``p2 = (x - q) . e2``.
+Behind all blocks lies the "fill": irregular, blast-damaged rock (a rough non-planar
+surface well behind the face envelope, exposed only where no block remains); the walls of
+height-field steps (under overhanging block edges) are broken rock of irregular depth.
 """
 
 from __future__ import annotations
@@ -56,11 +62,11 @@ def plane_height(p, u, v, PN, PD, PQ, PE1, PE2, PWAV, PCUR):
 
 
 @njit(cache=True)
-def plane_rough(p, u, v, PN, PD, PQ, PE1, PE2, PROUGH):
-    """Roughness height (w direction) of plane p above (u, v)."""
+def plane_rough(p, u, v, w, PN, PD, PQ, PE1, PE2, PROUGH):
+    """Roughness of plane p at the point (u, v, w) as a w offset: the normal displacement
+    r(p1, p2) at the point's own in-plane coordinates, divided by n . w."""
     nw = PN[p, 2]
-    w0 = (PD[p] - PN[p, 0] * u - PN[p, 1] * v) / nw
-    p1, p2 = _inplane(p, u, v, w0, PQ, PE1, PE2)
+    p1, p2 = _inplane(p, u, v, w, PQ, PE1, PE2)
     r = 0.0
     for i in range(PROUGH.shape[1]):
         r += PROUGH[p, i, 2] * math.cos(
@@ -70,11 +76,12 @@ def plane_rough(p, u, v, PN, PD, PQ, PE1, PE2, PROUGH):
 
 
 @njit(cache=True)
-def plane_normal(p, u, v, PN, PD, PQ, PE1, PE2, PWAV, PCUR, PROUGH, out):
-    """Unit normal of the displaced (wavy, curved, rough) plane p at (u, v) into ``out``."""
+def plane_normal(p, u, v, w, PN, PD, PQ, PE1, PE2, PWAV, PCUR, PROUGH, out):
+    """Unit normal of the displaced (wavy, curved, rough) plane p at (u, v, w) into ``out``."""
     nw = PN[p, 2]
     w0 = (PD[p] - PN[p, 0] * u - PN[p, 1] * v) / nw
     p1, p2 = _inplane(p, u, v, w0, PQ, PE1, PE2)
+    r1, r2 = _inplane(p, u, v, w, PQ, PE1, PE2)
     g1 = 0.0
     g2 = 0.0
     for i in range(PWAV.shape[1]):
@@ -85,7 +92,7 @@ def plane_normal(p, u, v, PN, PD, PQ, PE1, PE2, PWAV, PCUR, PROUGH, out):
             g2 += s * PWAV[p, i, 1]
     for i in range(PROUGH.shape[1]):
         s = -PROUGH[p, i, 2] * math.sin(
-            PROUGH[p, i, 0] * p1 + PROUGH[p, i, 1] * p2 + PROUGH[p, i, 3]
+            PROUGH[p, i, 0] * r1 + PROUGH[p, i, 1] * r2 + PROUGH[p, i, 3]
         )
         g1 += s * PROUGH[p, i, 0]
         g2 += s * PROUGH[p, i, 1]
@@ -104,8 +111,8 @@ def plane_normal(p, u, v, PN, PD, PQ, PE1, PE2, PWAV, PCUR, PROUGH, out):
         out[k] /= nrm
 
 
-FILL = -5  # plane code of the envelope fill (excavation surface between blocks)
-FILL_DEPTH = 0.02
+FILL = -5  # plane code of the fill (irregular rock behind the blocks)
+N_ENV = 6  # ENV: amplitude, ku, kv, phase, cap height, fill depth, then fill waves (4 each)
 OVERHANG = -6  # plane code of a step wall under an overhang (height-field jump)
 JUMP_TOL = 5e-3
 
@@ -114,6 +121,28 @@ JUMP_TOL = 5e-3
 def env_height(u, v, ENV):
     """Face envelope w = A cos(ku u + kv v + phase) (m)."""
     return ENV[0] * math.cos(ENV[1] * u + ENV[2] * v + ENV[3])
+
+
+@njit(cache=True, inline="always")
+def fill_height(u, v, ENV):
+    """Fill surface w: envelope - depth + irregular (blast-damaged) relief."""
+    h = env_height(u, v, ENV) - ENV[5]
+    for i in range(N_ENV, ENV.shape[0], 4):
+        h += ENV[i + 2] * math.cos(ENV[i] * u + ENV[i + 1] * v + ENV[i + 3])
+    return h
+
+
+@njit(cache=True)
+def fill_grad(u, v, ENV):
+    """(dw/du, dw/dv) of the fill surface."""
+    s = -ENV[0] * math.sin(ENV[1] * u + ENV[2] * v + ENV[3])
+    gu = s * ENV[1]
+    gv = s * ENV[2]
+    for i in range(N_ENV, ENV.shape[0], 4):
+        s = -ENV[i + 2] * math.sin(ENV[i] * u + ENV[i + 1] * v + ENV[i + 3])
+        gu += s * ENV[i]
+        gv += s * ENV[i + 1]
+    return gu, gv
 
 
 @njit(cache=True)
@@ -145,11 +174,30 @@ def cone_height(c, u, v, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR):
 
 @njit(cache=True)
 def eval_cands(u, v, cands, ncand, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR):
-    """Upper envelope over the envelope fill and candidate blocks: (height, plane, block)."""
-    best = env_height(u, v, ENV) - FILL_DEPTH
+    """Upper envelope over the fill and candidate blocks: (height, plane, block)."""
+    best = fill_height(u, v, ENV)
     bp = FILL
     bc = -1
     for i in range(ncand):
+        c = cands[i]
+        h, p = cone_height(c, u, v, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR)
+        if h > best:
+            best = h
+            bp = p
+            bc = c
+    return best, bp, bc
+
+
+@njit(cache=True)
+def eval_sorted(u, v, cands, ubs, ncand, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR):
+    """:func:`eval_cands` over candidates sorted by decreasing upper bound ``ubs``: stops
+    once no remaining block can beat the best height."""
+    best = fill_height(u, v, ENV)
+    bp = FILL
+    bc = -1
+    for i in range(ncand):
+        if ubs[i] <= best:
+            break
         c = cands[i]
         h, p = cone_height(c, u, v, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR)
         if h > best:
@@ -184,13 +232,15 @@ def cone_upper(c, u0, v0, u1, v1, CP, CR, PN, PD, PM):
 
 @njit(cache=True)
 def build_index(bbox, L, gu0, gv0, gs, CP, CR, PN, PD, PM):
-    """CSR (start, cones) of the cones that may be the envelope in each index cell."""
+    """CSR (start, cones, upper bounds) of the cones that may be the envelope in each index
+    cell, sorted by decreasing upper bound within a cell."""
     nu, nv = L.shape
     ncone = CP.shape[0]
     counts = np.zeros(nu * nv + 1, np.int64)
     cap = 1024
     pc = np.empty(cap, np.int32)
     pk = np.empty(cap, np.int64)
+    pu = np.empty(cap, np.float64)
     n = 0
     for c in range(ncone):
         i0 = max(0, int(math.floor((bbox[c, 0] - gu0) / gs)))
@@ -216,21 +266,29 @@ def build_index(bbox, L, gu0, gv0, gs, CP, CR, PN, PD, PM):
                         cap *= 2
                         pc2 = np.empty(cap, np.int32)
                         pk2 = np.empty(cap, np.int64)
+                        pu2 = np.empty(cap, np.float64)
                         pc2[:n] = pc[:n]
                         pk2[:n] = pk[:n]
+                        pu2[:n] = pu[:n]
                         pc = pc2
                         pk = pk2
+                        pu = pu2
                     pc[n] = c
                     pk[n] = i * nv + j
+                    pu[n] = up
                     n += 1
                     counts[i * nv + j + 1] += 1
     start = np.cumsum(counts)
     fill = start[:-1].copy()
     cones = np.empty(n, np.int32)
-    for k in range(n):
+    ubs = np.empty(n, np.float64)
+    order = np.argsort(-pu[:n])
+    for kk in range(n):
+        k = order[kk]
         cones[fill[pk[k]]] = pc[k]
+        ubs[fill[pk[k]]] = pu[k]
         fill[pk[k]] += 1
-    return start, cones
+    return start, cones, ubs
 
 
 @njit(cache=True, parallel=True)
@@ -249,6 +307,7 @@ def build_raster(
     gnv,
     gstart,
     gcones,
+    gubs,
     CP,
     CR,
     ENV,
@@ -279,8 +338,8 @@ def build_raster(
             k = gi * gnv + gj
             a = gstart[k]
             b = gstart[k + 1]
-            h, p, c = eval_cands(
-                u, v, gcones[a:b], b - a, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR
+            h, p, c = eval_sorted(
+                u, v, gcones[a:b], gubs[a:b], b - a, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR
             )
             H[i, j] = h
             AC[i, j] = c
@@ -346,8 +405,35 @@ def _f_exact(t, o, r, cands, nc, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR, 
     w = o[2] + t * r[2]
     h, p, c = eval_cands(u, v, cands, nc, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR)
     if p >= 0:
-        h += plane_rough(p, u, v, PN, PD, PQ, PE1, PE2, PROUGH)
+        h += plane_rough(p, u, v, w, PN, PD, PQ, PE1, PE2, PROUGH)
     return w - h, p, c
+
+
+@njit(cache=True)
+def _step_wall(t, o, r, H, ru0, rv0, res, ENV):
+    """Broken rock at a height-field step (the wall under an overhanging block edge): the
+    hit moves into the step by an irregular depth (0 - ~0.3 m, the fill's relief sampled
+    on a skewed (u, v, w) coordinate), never below the lower surface."""
+    u = o[0] + t * r[0]
+    v = o[1] + t * r[1]
+    w = o[2] + t * r[2]
+    rel = 0.0
+    for i in range(N_ENV, ENV.shape[0], 4):
+        rel += ENV[i + 2] * math.cos(
+            ENV[i] * (u + 0.8 * w) + ENV[i + 1] * (v - 0.6 * w) + ENV[i + 3]
+        )
+    d = 0.12 + 1.5 * rel
+    if d <= 0.0:
+        return t
+    ruv = math.sqrt(r[0] * r[0] + r[1] * r[1])
+    dt = d / max(ruv, 0.2)
+    for _k in range(4):
+        tn = t + dt
+        hn = _bilinear(H, ru0, rv0, res, o[0] + tn * r[0], o[1] + tn * r[1])
+        if o[2] + tn * r[2] >= hn:
+            return tn
+        dt *= 0.5
+    return t
 
 
 @njit(cache=True, parallel=True)
@@ -559,6 +645,7 @@ def cast_face(
                             )
                             if abs(fe) > JUMP_TOL:
                                 pf = OVERHANG  # the ray met a step wall under an overhang
+                                tf = _step_wall(tf, o, r, H, ru0, rv0, res, ENV)
                             break
                     # spurious raster crossing: keep marching
                 tprev = t
@@ -584,18 +671,19 @@ def cast_face(
             T[i] = tf
             u = o[0] + tf * r[0]
             v = o[1] + tf * r[1]
+            w = o[2] + tf * r[2]
             if pf >= 0:
                 P[i] = pf
                 C[i] = cf
                 K[i] = KIND_JOINT
-                plane_normal(pf, u, v, PN, PD, PQ, PE1, PE2, PWAV, PCUR, PROUGH, nrm)
+                plane_normal(pf, u, v, w, PN, PD, PQ, PE1, PE2, PWAV, PCUR, PROUGH, nrm)
             elif pf == FILL:
                 K[i] = KIND_BREAK
-                s_ = ENV[0] * math.sin(ENV[1] * u + ENV[2] * v + ENV[3])
-                nrm[0] = s_ * ENV[1]
-                nrm[1] = s_ * ENV[2]
+                gu_, gv_ = fill_grad(u, v, ENV)
+                nrm[0] = -gu_
+                nrm[1] = -gv_
                 nrm[2] = 1.0
-                q_ = math.sqrt(nrm[0] ** 2 + nrm[1] ** 2 + 1.0)
+                q_ = math.sqrt(nrm[0] * nrm[0] + nrm[1] * nrm[1] + 1.0)
                 for k in range(3):
                     nrm[k] /= q_
             else:
@@ -610,12 +698,31 @@ def cast_face(
     return T, P, C, K, N
 
 
-@njit(cache=True, parallel=True)
-def cast_slots(O, D, T, K, N, P, SN, SD, SA, SQ, ST, SL, SDEP):
-    """Open joints: slabs 0 < n.x - d < a (|(x-q).t| < L/2, depth SDEP) cut into the face.
+@njit(cache=True, inline="always")
+def _slot_rough(sp, x0, x1, x2, PQ, PE1, PE2, PROUGH):
+    """Normal roughness r of the slot's joint plane at point x and its in-plane gradient."""
+    p1, p2 = _inplane(sp, x0, x1, x2, PQ, PE1, PE2)
+    r = 0.0
+    g1 = 0.0
+    g2 = 0.0
+    for k in range(PROUGH.shape[1]):
+        ph = PROUGH[sp, k, 0] * p1 + PROUGH[sp, k, 1] * p2 + PROUGH[sp, k, 3]
+        r += PROUGH[sp, k, 2] * math.cos(ph)
+        q = -PROUGH[sp, k, 2] * math.sin(ph)
+        g1 += q * PROUGH[sp, k, 0]
+        g2 += q * PROUGH[sp, k, 1]
+    return r, g1, g2
 
-    A ray whose face hit falls in a slot continues to a wall (kind WALL, P = -2 - 2*slot
-    for wall A at s = 0, -3 - 2*slot for wall B at s = a) or the slot bottom.
+
+@njit(cache=True, parallel=True)
+def cast_slots(O, D, T, K, N, P, SN, SD, SA, SQ, ST, SL, SDEP, SP, PQ, PE1, PE2, PROUGH):
+    """Open joints: slabs r < n.x - d < a + r (|(x-q).t| < L/2, depth SDEP) cut into the face.
+
+    The walls are matching rough surfaces: wall A is ``n . x - d = r(p1, p2)`` and wall B
+    ``n . x - d = a + r(p1, p2)`` with ``r`` the roughness field of the slot's joint plane
+    ``SP`` (in-plane coordinates of the point), so the aperture (measured along n) is
+    exactly ``a`` everywhere. A ray whose face hit falls in a slot continues to a wall
+    (kind WALL, P = -2 - 2*slot for wall A, -3 - 2*slot for wall B) or the slot bottom.
     Updates T, K, N, P in place.
     """
     m = O.shape[0]
@@ -628,32 +735,86 @@ def cast_slots(O, D, T, K, N, P, SN, SD, SA, SQ, ST, SL, SDEP):
         x1 = O[i, 1] + t * D[i, 1]
         x2 = O[i, 2] + t * D[i, 2]
         for s in range(ns):
+            sp = SP[s]
             sv = SN[s, 0] * x0 + SN[s, 1] * x1 + SN[s, 2] * x2 - SD[s]
-            if sv <= 0.0 or sv >= SA[s]:
+            if sv <= -0.02 or sv >= SA[s] + 0.02:
                 continue
             tau = (
                 (x0 - SQ[s, 0]) * ST[s, 0] + (x1 - SQ[s, 1]) * ST[s, 1] + (x2 - SQ[s, 2]) * ST[s, 2]
             )
             if abs(tau) > 0.5 * SL[s]:
                 continue
+            r0, _g1, _g2 = _slot_rough(sp, x0, x1, x2, PQ, PE1, PE2, PROUGH)
+            if sv <= r0 or sv >= SA[s] + r0:
+                continue
             nr = SN[s, 0] * D[i, 0] + SN[s, 1] * D[i, 1] + SN[s, 2] * D[i, 2]
-            tw = np.inf
-            wall = 0
-            if nr < -1e-12:
-                tw = t - sv / nr
-                wall = 0
-            elif nr > 1e-12:
-                tw = t + (SA[s] - sv) / nr
-                wall = 1
             rw = -D[i, 2]
             tb = t + SDEP[s] / rw if rw > 1e-9 else np.inf
+            tw = np.inf
+            wall = 0
+            if abs(nr) > 1e-9:
+                wall = 0 if nr < 0 else 1
+                off = 0.0 if wall == 0 else SA[s]
+                # phi = n.x - d - off - r(x): > 0 (wall A) / < 0 (wall B) inside the slot
+                rho = 0.0
+                for k in range(PROUGH.shape[1]):
+                    rho += abs(PROUGH[sp, k, 2])
+                tfar = t + (abs(sv - off) + rho + 1e-6) / abs(nr)
+                # march (~1 mm steps across the roughness) to the first sign change
+                dtm = max(1e-3, (tfar - t) / 400.0)
+                ta = t
+                fa = sv - off - r0
+                tz = np.inf
+                tc = t
+                while tc < tfar + dtm:
+                    tc = min(tc + dtm, tfar)
+                    y0 = O[i, 0] + tc * D[i, 0]
+                    y1 = O[i, 1] + tc * D[i, 1]
+                    y2 = O[i, 2] + tc * D[i, 2]
+                    rr, _g1, _g2 = _slot_rough(sp, y0, y1, y2, PQ, PE1, PE2, PROUGH)
+                    fc = SN[s, 0] * y0 + SN[s, 1] * y1 + SN[s, 2] * y2 - SD[s] - off - rr
+                    if fc == 0.0 or (fc > 0.0) != (fa > 0.0):
+                        tb_ = tc
+                        fb = fc
+                        for _it in range(60):
+                            tm = 0.5 * (ta + tb_)
+                            y0 = O[i, 0] + tm * D[i, 0]
+                            y1 = O[i, 1] + tm * D[i, 1]
+                            y2 = O[i, 2] + tm * D[i, 2]
+                            rr, _g1, _g2 = _slot_rough(sp, y0, y1, y2, PQ, PE1, PE2, PROUGH)
+                            fm = SN[s, 0] * y0 + SN[s, 1] * y1 + SN[s, 2] * y2 - SD[s] - off - rr
+                            if (fm > 0.0) == (fa > 0.0):
+                                ta = tm
+                                fa = fm
+                            else:
+                                tb_ = tm
+                                fb = fm
+                            if tb_ - ta < 1e-9:
+                                break
+                        tz = tb_
+                        _ = fb
+                        break
+                    ta = tc
+                    fa = fc
+                    if tc >= tfar:
+                        break
+                tw = tz
             if tw <= tb:
                 T[i] = tw
                 K[i] = KIND_WALL
                 P[i] = -2 - 2 * s - wall
+                y0 = O[i, 0] + tw * D[i, 0]
+                y1 = O[i, 1] + tw * D[i, 1]
+                y2 = O[i, 2] + tw * D[i, 2]
+                rr, g1, g2 = _slot_rough(sp, y0, y1, y2, PQ, PE1, PE2, PROUGH)
                 sg = 1.0 if wall == 0 else -1.0
+                nn = 0.0
                 for k in range(3):
-                    N[i, k] = sg * SN[s, k]
+                    N[i, k] = sg * (SN[s, k] - g1 * PE1[sp, k] - g2 * PE2[sp, k])
+                    nn += N[i, k] * N[i, k]
+                nn = math.sqrt(nn)
+                for k in range(3):
+                    N[i, k] /= nn
             else:
                 T[i] = tb
                 K[i] = KIND_SLOTBOT
@@ -765,6 +926,10 @@ def surface_points(U, V, AC, ru0, rv0, res, CP, CR, ENV, PN, PD, PQ, PE1, PE2, P
         nc = _gather(AC, ru0, rv0, res, U[i], V[i], cands, 2)
         h, p, c = eval_cands(U[i], V[i], cands, nc, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR)
         if p >= 0:
-            W[i] = h + plane_rough(p, U[i], V[i], PN, PD, PQ, PE1, PE2, PROUGH)
+            # rough surface w = h + r(p(u, v, w)) / nw: a few fixed-point steps
+            w = h
+            for _it in range(3):
+                w = h + plane_rough(p, U[i], V[i], w, PN, PD, PQ, PE1, PE2, PROUGH)
+            W[i] = w
             PL[i] = p
     return W, PL

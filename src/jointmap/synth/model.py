@@ -10,15 +10,24 @@ The rock face is a stepped surface built from the joint sets like a real blocky 
   family of non-joint fracture surfaces) has instance planes with Fisher (1953) scattered
   normals, spaced along the set mean normal with the configured spacing distribution;
   a plane is present at a location with probability ``persistence`` (patches of 3 spacings);
-* the blocks are the cells of this arrangement that intersect a gently undulating face
-  envelope; a block's top is the min of its bounding planes (a "cone" in the height-field
-  ``w = h(u, v)``) and the face is the upper envelope (max) of the cones, so facets of
-  different sets meet in steps and re-entrant corners;
-* every plane is displaced along its normal by metre-scale waviness (two plane waves),
-  optional gentle curvature (cylindrical bending about its trace) and mm-scale
-  self-affine roughness of a target JRC (Tse & Cruden 1979);
-* open joints are slots of known aperture cut along a plane's trace (two opposing,
-  exactly parallel smooth walls and a bottom); rubble blobs at the toe and vegetation
+* the blocks are cells of this arrangement; a block's top is the min of its bounding
+  planes (a "cone" in the height-field ``w = h(u, v)``) and the face is the upper envelope
+  (max) of the kept cones, so facets of different sets meet in steps and re-entrant
+  corners. Which blocks remain is decided like an excavation: a column walk from the
+  gently undulating face envelope at dense seed points takes the block there; a block
+  with any vertex more than ``PROTRUDE_SPACINGS`` median spacings out of the envelope has
+  been excavated, so the walk continues below it (exposing the block behind) until it
+  meets a kept block. The face is therefore made of joint surfaces; behind all blocks
+  lies an irregular, rough "fill" of blast-damaged rock (kind ``slope_face_other``,
+  rarely exposed), and the walls of height-field steps under overhanging block edges are
+  broken rock of irregular depth (same kind);
+* every plane is displaced by metre-scale waviness (two plane waves) and optional gentle
+  curvature (cylindrical bending about its trace), and along its own normal by mm-scale
+  self-affine roughness of a target JRC (Tse & Cruden 1979), evaluated at the in-plane
+  coordinates of the surface point, so the JRC does not depend on the facet's angle;
+* open joints are slots of known aperture cut along a plane's trace: two opposing matching
+  rough walls (the joint plane's roughness, shifted by the aperture along the normal, so
+  the aperture is exact everywhere) and a bottom; rubble blobs at the toe and vegetation
   tufts are unions of spheres; the ground in front of the toe is a horizontal plane and
   nothing above the crest level is rock.
 
@@ -54,7 +63,18 @@ KIND_NAMES = {
 N_WAVES = 2
 MIN_NW = 0.05  # |n . w| below which a plane cannot be a height field over the face
 SLOT_DEPTH_M = 0.6
-CAP_SPACINGS = 1.5  # block tops are cut (excavation surface) this many spacings out
+#: A block is excavated (removed, exposing the rock behind it) where any of its vertices
+#: stands more than this many median spacings out of the face envelope.
+PROTRUDE_SPACINGS = 0.75
+#: Safety cap of block tops above the envelope (never reached by kept blocks).
+CAP_SPACINGS = 3.0
+#: The fill (irregular rock behind all blocks) lies this many max spacings behind the
+#: envelope; a column walk stops there.
+FILL_SPACINGS = 3.0
+MAX_WALK = 12
+#: Blast-damaged fill relief: waves of wavelength 0.25-3 m, total RMS (m).
+FILL_WAVES = 12
+FILL_RMS_M = 0.06
 
 
 def _splitmix(x: np.ndarray) -> np.ndarray:
@@ -199,16 +219,32 @@ class SlopeModel:
         sc = self.scenario
         ph, ang = rng.uniform(0, 2 * np.pi), rng.uniform(0, np.pi)
         kk_ = 2 * np.pi / sc.envelope_wavelength_m
-        self.arrays["ENV"] = np.array(
-            [
-                sc.envelope_amplitude_m,
-                kk_ * np.cos(ang),
-                kk_ * np.sin(ang),
-                ph,
-                CAP_SPACINGS * float(np.median([s.spacing_mean_m for s in sc.sets])),
-            ],
-            float,
+        med = float(np.median([s.spacing_mean_m for s in sc.sets]))
+        smax = max(f.spacing_mean for f in self.families)
+        self.protrude_m = PROTRUDE_SPACINGS * med
+        self.fill_depth_m = FILL_SPACINGS * smax + self.protrude_m
+        # irregular fill relief (self-affine-ish: amplitude ~ wavelength^0.8)
+        lam = np.geomspace(0.25, 3.0, FILL_WAVES) * np.exp(rng.uniform(-0.2, 0.2, FILL_WAVES))
+        th = rng.uniform(0, np.pi, FILL_WAVES)
+        amp = lam**0.8 * rng.uniform(0.6, 1.4, FILL_WAVES)
+        amp *= FILL_RMS_M / np.sqrt(np.sum(amp**2) / 2)
+        kf = 2 * np.pi / lam
+        waves = np.stack(
+            [kf * np.cos(th), kf * np.sin(th), amp, rng.uniform(0, 2 * np.pi, FILL_WAVES)], 1
         )
+        self.arrays["ENV"] = np.concatenate(
+            [
+                [
+                    sc.envelope_amplitude_m,
+                    kk_ * np.cos(ang),
+                    kk_ * np.sin(ang),
+                    ph,
+                    CAP_SPACINGS * med,
+                    self.fill_depth_m,
+                ],
+                waves.ravel(),
+            ]
+        ).astype(float)
         corners = np.array(
             [[a, b, c] for a in (u0, u1) for b in (v0, v1) for c in (-4.0, 4.0)], dtype=float
         )
@@ -340,9 +376,106 @@ class SlopeModel:
         )
         a["PM"] = disp / pn[:, 2] + 1e-4
 
+    def _locate(self, pts: np.ndarray):
+        """Arrangement cell of each point (M, 3) (mean-orientation joint positions, present
+        planes of the local persistence patch): keys (M, nf, 4) = (k_ahead, k_behind, i, j),
+        ``good`` (a plane on both sides in every family) and the w of the cell's bottom in
+        the point's column (the highest of the planes behind)."""
+        nf = len(self.families)
+        M = len(pts)
+        pick = np.full((M, nf, 4), -1, np.int64)
+        wbot = np.full(M, -np.inf)
+        good = np.ones(M, bool)
+        for fi, f in enumerate(self.families):
+            e1m, e2m, L = self._fbasis[fi]
+            rel = pts - self._xc
+            pi = np.floor(rel @ e1m / L).astype(np.int64)
+            pj = np.floor(rel @ e2m / L).astype(np.int64)
+            offs = self._offsets[fi]
+            proj = pts @ f.mean_face
+            base = np.int64(self.seed) * 15485863 + fi * 1000003 + pi * 104729 + pj * 1299709
+
+            n_off = len(offs)
+
+            def present(k, base=base, f=f, n=n_off):
+                ok = (k >= 0) & (k < n)
+                key = base + np.clip(k, 0, n - 1) * 7919
+                return ok & (_splitmix(key.view(np.uint64)) < f.persistence), ok
+
+            ka = np.searchsorted(offs, proj, side="right")  # first offset > proj
+            kb = ka - 1
+            fa = np.zeros(M, bool)
+            fb = np.zeros(M, bool)
+            for _ in range(256):
+                pa, oka = present(ka)
+                fa |= pa
+                ka = np.where(fa | ~oka, ka, ka + 1)
+                pb, okb = present(kb)
+                fb |= pb
+                kb = np.where(fb | ~okb, kb, kb - 1)
+                if ((fa | ~oka) & (fb | ~okb)).all():
+                    break
+            good &= fa & fb
+            pick[:, fi, 0] = np.where(fa, ka, -1)
+            pick[:, fi, 1] = np.where(fb, kb, -1)
+            pick[:, fi, 2] = pi
+            pick[:, fi, 3] = pj
+            kb_ = np.clip(kb, 0, len(offs) - 1)
+            hb = (offs[kb_] - pts[:, 0] * f.mean_face[0] - pts[:, 1] * f.mean_face[1]) / (
+                f.mean_face[2]
+            )
+            wbot = np.maximum(wbot, np.where(fb, hb, -np.inf))
+        return pick, good, wbot
+
+    def _cell_planes(self, key: np.ndarray):
+        """(CP row, CR row) of the cell with key (nf, 4)."""
+        nf = len(self.families)
+        cp = np.empty(2 * nf, np.int32)
+        cr = np.empty(2 * nf, np.int8)
+        for fi in range(nf):
+            ka, kb, i, j = (int(x) for x in key[fi])
+            m = self.families[fi].mean_face
+            for col, kx, side in ((2 * fi, ka, -1.0), (2 * fi + 1, kb, 1.0)):
+                p = self._plane(fi, kx, i, j)
+                n = self._plane_rows[p]["n"]
+                # the block is on the `side` of the plane along m; with n . w > 0 the
+                # plane is the block's top where that side is the plane's -n side
+                along = side * np.sign(n @ m)
+                cp[col] = p
+                cr[col] = 1 if along < 0 else 0
+        return cp, cr
+
+    def _protrusion(self, CP: np.ndarray, CR: np.ndarray) -> np.ndarray:
+        """Max over each block polytope's vertices of (w - envelope) (undisplaced planes);
+        -inf for an empty polytope."""
+        pn = np.array([self._plane_rows[p]["n"] for p in CP.ravel()]).reshape(*CP.shape, 3)
+        pd_ = np.array([self._plane_rows[p]["d"] for p in CP.ravel()]).reshape(CP.shape)
+        sg = np.where(CR == 1, 1.0, -1.0)
+        A = pn * sg[:, :, None]  # A . x <= b
+        b = pd_ * sg
+        C, M = CP.shape
+        top = np.full(C, -np.inf)
+        from itertools import combinations
+
+        e = self.arrays["ENV"]
+        for tri in combinations(range(M), 3):
+            Am = A[:, tri, :]
+            bm = b[:, tri]
+            det = np.linalg.det(Am)
+            ok = np.abs(det) > 1e-9
+            x = np.zeros((C, 3))
+            if ok.any():
+                x[ok] = np.linalg.solve(Am[ok], bm[ok][:, :, None])[:, :, 0]
+            feas = ok & np.all(np.einsum("cmk,ck->cm", A, x) <= b + 1e-6, axis=1)
+            env = e[0] * np.cos(e[1] * x[:, 0] + e[2] * x[:, 1] + e[3])
+            top = np.where(feas, np.maximum(top, x[:, 2] - env), top)
+        return top
+
     def _build_cones(self, rng: np.random.Generator) -> None:
-        """Blocks = arrangement cells (joint planes of the local persistence patch) that
-        contain a seed point of the face envelope."""
+        """Blocks of the arrangement that make the face: a column walk from the face
+        envelope at seed points; a block standing more than ``protrude_m`` out of the
+        envelope has been excavated, so the walk continues below it (exposing the block
+        behind) until it meets a kept block or the fill."""
         u0, u1, v0, v1 = self._domain()
         smin = min(f.spacing_mean for f in self.families)
         step = max(smin / 3.0, np.sqrt((u1 - u0) * (v1 - v0) / 40000.0))
@@ -351,57 +484,55 @@ class SlopeModel:
         uu, vv = np.meshgrid(gu, gv, indexing="ij")
         uu = uu.ravel() + rng.uniform(-0.4, 0.4, uu.size) * step
         vv = vv.ravel() + rng.uniform(-0.4, 0.4, vv.size) * step
-        ww = self.envelope(uu, vv) - 1e-3
-        seeds = np.stack([uu, vv, ww], axis=1)
+        env0 = self.envelope(uu, vv)
+        ww = env0 - 1e-3
         nf = len(self.families)
-        S = len(seeds)
-        pick = np.full((S, nf, 4), -1, np.int64)  # k_ahead, k_behind, i, j
-        for fi, f in enumerate(self.families):
-            e1m, e2m, L = self._fbasis[fi]
-            rel = seeds - self._xc
-            pi = np.floor(rel @ e1m / L).astype(np.int64)
-            pj = np.floor(rel @ e2m / L).astype(np.int64)
-            offs = self._offsets[fi]
-            s0 = (seeds @ f.mean_face)[:, None] - offs[None, :]  # > 0: seed ahead of plane k
-            kk = np.arange(len(offs), dtype=np.int64)
-            key = (
-                np.int64(self.seed) * 15485863
-                + fi * 1000003
-                + kk[None, :] * 7919
-                + pi[:, None] * 104729
-                + pj[:, None] * 1299709
-            )
-            present = _splitmix(key.view(np.uint64)) < f.persistence
-            ahead = np.where((s0 < 0) & present, s0, -np.inf).argmax(axis=1)
-            behind = np.where((s0 > 0) & present, s0, np.inf).argmin(axis=1)
-            oka = ((s0 < 0) & present).any(axis=1)
-            okb = ((s0 > 0) & present).any(axis=1)
-            pick[:, fi, 0] = np.where(oka, ahead, -1)
-            pick[:, fi, 1] = np.where(okb, behind, -1)
-            pick[:, fi, 2] = pi
-            pick[:, fi, 3] = pj
-        good = (pick[:, :, :2] >= 0).all(axis=(1, 2))
-        keys, inv = np.unique(pick[good].reshape(good.sum(), -1), axis=0, return_inverse=True)
-        keys = keys.reshape(len(keys), nf, 4)
-        CP = np.empty((len(keys), 2 * nf), np.int32)
-        CR = np.empty((len(keys), 2 * nf), np.int8)
-        for c in range(len(keys)):
-            for fi in range(nf):
-                ka, kb, i, j = (int(x) for x in keys[c, fi])
-                m = self.families[fi].mean_face
-                for col, kx, side in ((2 * fi, ka, -1.0), (2 * fi + 1, kb, 1.0)):
-                    p = self._plane(fi, kx, i, j)
-                    n = self._plane_rows[p]["n"]
-                    # the block is on the `side` of the plane along m; with n . w > 0 the
-                    # plane is the block's top where that side is the plane's -n side
-                    along = side * np.sign(n @ m)
-                    CP[c, col] = p
-                    CR[c, col] = 1 if along < 0 else 0
+        cell_id: dict[bytes, int] = {}
+        CPl, CRl, keep = [], [], []
+        final = np.full(len(uu), -1, np.int64)
+        act = np.arange(len(uu))
+        for _ in range(MAX_WALK):
+            if not len(act):
+                break
+            pts = np.stack([uu[act], vv[act], ww[act]], axis=1)
+            pick, good, wbot = self._locate(pts)
+            act, pick, wbot = act[good], pick[good], wbot[good]
+            if not len(act):
+                break
+            flat = np.ascontiguousarray(pick.reshape(len(act), -1))
+            uk, first, inv = np.unique(flat, axis=0, return_index=True, return_inverse=True)
+            gid = np.empty(len(uk), np.int64)
+            new = []
+            for r in range(len(uk)):
+                kb = uk[r].tobytes()
+                if kb not in cell_id:
+                    cell_id[kb] = len(CPl)
+                    cp, cr = self._cell_planes(uk[r].reshape(nf, 4))
+                    CPl.append(cp)
+                    CRl.append(cr)
+                    keep.append(False)
+                    new.append(len(CPl) - 1)
+                gid[r] = cell_id[kb]
+            if new:
+                prot = self._protrusion(
+                    np.array([CPl[c] for c in new]), np.array([CRl[c] for c in new])
+                )
+                for c, pr in zip(new, prot, strict=True):
+                    keep[c] = bool(np.isfinite(pr) and pr <= self.protrude_m)
+            g = gid[inv.ravel()]
+            kept = np.array(keep)[g]
+            final[act[kept]] = g[kept]
+            act, wbot = act[~kept], wbot[~kept]
+            ww[act] = wbot - 1e-3
+            act = act[ww[act] > env0[act] - self.fill_depth_m]
+        used = np.unique(final[final >= 0])
         self._finish_planes()
-        self.arrays["CP"] = CP
-        self.arrays["CR"] = CR
-        self._seeds = seeds[good]
-        self._seed_cone = inv.ravel().astype(np.int32)
+        self.arrays["CP"] = np.array([CPl[c] for c in used], np.int32).reshape(-1, 2 * nf)
+        self.arrays["CR"] = np.array([CRl[c] for c in used], np.int8).reshape(-1, 2 * nf)
+        ok = final >= 0
+        self._seeds = np.stack([uu, vv, ww], axis=1)[ok]
+        self._seed_cone = np.searchsorted(used, final[ok]).astype(np.int32)
+        self.n_cells_walked = len(CPl)
 
     def _build_index_and_raster(self) -> None:
         a = self.arrays
@@ -414,10 +545,16 @@ class SlopeModel:
         cv = v0 + gs * np.arange(gnv + 1)
         Ec = e[0] * np.cos(e[1] * cu[:, None] + e[2] * cv[None, :] + e[3])
         L = np.minimum.reduce([Ec[:-1, :-1], Ec[1:, :-1], Ec[:-1, 1:], Ec[1:, 1:]])
-        L = L - K.FILL_DEPTH - 0.01 - 0.25 * abs(e[0]) * (gs * np.hypot(e[1], e[2])) ** 2
+        L = (
+            L
+            - e[5]
+            - np.abs(e[K.N_ENV + 2 :: 4]).sum()
+            - 0.01
+            - 0.25 * abs(e[0]) * (gs * np.hypot(e[1], e[2])) ** 2
+        )
         Lmin = float(L.min())
         bbox = self._cone_bboxes(Lmin)
-        gstart, gcones = K.build_index(
+        gstart, gcones, gubs = K.build_index(
             bbox, L, u0, v0, gs, a["CP"], a["CR"], a["PN"], a["PD"], a["PM"]
         )
         self.grid = dict(gu0=u0, gv0=v0, gs=gs, gnu=gnu, gnv=gnv, gstart=gstart, gcones=gcones)
@@ -439,6 +576,7 @@ class SlopeModel:
             gnv,
             gstart,
             gcones,
+            gubs,
             a["CP"],
             a["CR"],
             a["ENV"],
@@ -702,7 +840,24 @@ class SlopeModel:
         Kd[brk] = K.KIND_BREAK
         if len(a["SD"]):
             K.cast_slots(
-                O, D, T, Kd, N, P, a["SN"], a["SD"], a["SA"], a["SQ"], a["ST"], a["SL"], a["SDEP"]
+                O,
+                D,
+                T,
+                Kd,
+                N,
+                P,
+                a["SN"],
+                a["SD"],
+                a["SA"],
+                a["SQ"],
+                a["ST"],
+                a["SL"],
+                a["SDEP"],
+                self.slot_plane,
+                a["PQ"],
+                a["PE1"],
+                a["PE2"],
+                a["PROUGH"],
             )
         if len(a["SR"]):
             b = self.sphere_bins

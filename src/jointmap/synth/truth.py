@@ -10,6 +10,8 @@ Definitions (all from the noise-free model, never from the noisy cloud):
 * JRC: Tse & Cruden (1979) from Z2 of five parallel 10 cm profiles along the facet's dip
   direction through the facet sample nearest its centroid, measured on the noise-free
   surface by casting rays along the plane normal, sampled at 1.27 mm, each detrended;
+  open-joint walls: the same from five profiles of the joint plane's roughness field,
+  which both walls of a pair share (so their JRC is equal and the aperture exact);
 * set mean: axial Fisher (1953) mean of its facets' normals; ``fisher_k`` is the configured
   concentration, ``fisher_k_measured`` = (N - 1) / (N - R);
 * spacing: a joint is one plane instance of the set (facets with the same ``joint_id``,
@@ -63,30 +65,78 @@ def _dip_vector(n: np.ndarray) -> np.ndarray:
     return np.array([n[0] * n[2] / h, n[1] * n[2] / h, -h])
 
 
-def facet_jrc(model: SlopeModel, facet: int, centre: np.ndarray, n: np.ndarray):
-    """(JRC, Z2, roughness RMS mm) of a surface facet from noise-free profiles."""
-    dvec = _dip_vector(n)
-    across = np.cross(n, dvec)
+def _profile_offsets():
     ns = int(round(PROFILE_LENGTH_M / Z2_SAMPLE_INTERVAL_M)) + 1
     s = (np.arange(ns) - (ns - 1) / 2) * Z2_SAMPLE_INTERVAL_M
     off = (np.arange(5) - 2) * 0.05
-    pts = centre + s[None, :, None] * dvec + off[:, None, None] * across
-    lift = 0.05
-    o = (pts + lift * n).reshape(-1, 3)
-    h = model.cast(o, np.broadcast_to(-n, o.shape))
-    z = lift - h.t
-    z[h.facet_id != facet] = np.nan
-    z = z.reshape(5, ns)
+    return ns, s, off
+
+
+def _score_profiles(z: np.ndarray):
+    """(JRC, Z2, RMS mm) of five profiles (5, ns) (NaN: no surface of the facet there).
+
+    Each profile is detrended by a least-squares line over its finite samples; Z2 pools
+    the finite differences of consecutive finite samples only (gaps are never bridged).
+    """
+    ns = z.shape[1]
     rows = [r for r in z if np.isfinite(r).mean() > 0.9]
     if not rows:
         return np.nan, np.nan, np.nan
-    prof = np.array(rows)
-    prof = np.where(np.isfinite(prof), prof, np.nanmean(prof, axis=1, keepdims=True))
-    zz = z2(prof)
     x = np.arange(ns) - (ns - 1) / 2
-    res = prof - prof.mean(1, keepdims=True)
-    res -= ((res * x).sum(1, keepdims=True) / (x * x).sum()) * x
-    return float(jrc_from_z2(zz)), zz, float(np.sqrt(np.mean(res**2)) * 1000.0)
+    res = []
+    for r in rows:
+        ok = np.isfinite(r)
+        a, b = np.polyfit(x[ok], r[ok], 1)
+        res.append(r - (a * x + b))
+    res = np.array(res)
+    zz = z2(res, detrend=False)
+    return float(jrc_from_z2(zz)), zz, float(np.sqrt(np.nanmean(res**2)) * 1000.0)
+
+
+def facet_jrc_batch(model: SlopeModel, facets, centres, normals) -> list[tuple]:
+    """(JRC, Z2, roughness RMS mm) of surface facets from noise-free profiles (one cast)."""
+    ns, s, off = _profile_offsets()
+    if not len(facets):
+        return []
+    O, Dr = [], []
+    lift = 0.05
+    for c, n in zip(centres, normals, strict=True):
+        dvec = _dip_vector(n)
+        across = np.cross(n, dvec)
+        pts = c + s[None, :, None] * dvec + off[:, None, None] * across
+        O.append((pts + lift * n).reshape(-1, 3))
+        Dr.append(np.broadcast_to(-n, (len(off) * ns, 3)))
+    h = model.cast(np.concatenate(O), np.concatenate(Dr))
+    k = len(off) * ns
+    out = []
+    for i, f in enumerate(facets):
+        t = h.t[i * k : (i + 1) * k]
+        z = lift - t
+        z[h.facet_id[i * k : (i + 1) * k] != f] = np.nan
+        out.append(_score_profiles(z.reshape(len(off), ns)))
+    return out
+
+
+def facet_jrc(model: SlopeModel, facet: int, centre: np.ndarray, n: np.ndarray):
+    """(JRC, Z2, roughness RMS mm) of a surface facet from noise-free profiles."""
+    return facet_jrc_batch(model, [facet], [centre], [n])[0]
+
+
+def wall_jrc(model: SlopeModel, slot: int):
+    """(JRC, Z2, RMS mm) of an open joint's walls: both walls share the roughness field of
+    the joint plane (shifted by the aperture), profiled along its dip direction."""
+    a = model.arrays
+    p = int(model.slot_plane[slot])
+    ns, s, off = _profile_offsets()
+    q = a["SQ"][slot]
+    e1, e2 = a["PE1"][p], a["PE2"][p]
+    p1 = (q - a["PQ"][p]) @ e1 + s[None, :] + 0.0 * off[:, None]
+    p2 = (q - a["PQ"][p]) @ e2 + off[:, None] + 0.0 * s[None, :]
+    R = a["PROUGH"][p]
+    z = np.zeros_like(p1)
+    for k1, k2, amp, ph in R:
+        z += amp * np.cos(k1 * p1 + k2 * p2 + ph)
+    return _score_profiles(z)
 
 
 def facet_table(model: SlopeModel, point_facet: np.ndarray) -> pd.DataFrame:
@@ -104,13 +154,15 @@ def facet_table(model: SlopeModel, point_facet: np.ndarray) -> pd.DataFrame:
     U = r["u0"] + (iu + 0.5) * res
     V = r["v0"] + (iv + 0.5) * res
     rows = []
+    WA, PLA = model.surface_height(U, V)
+    pend = []
     for f in range(model.n_surface_facets):
         a, b = bounds[f], bounds[f + 1]
         area_uv = (b - a) * res * res
         p = int(model.comp_plane[f])
         if b - a < 3 or (counts[f] == 0 and area_uv < MIN_AREA_M2):
             continue
-        W, PL = model.surface_height(U[a:b], V[a:b])
+        W, PL = WA[a:b], PLA[a:b]
         ok = (PL == p) & np.isfinite(W)
         if ok.sum() < 3:
             continue
@@ -121,7 +173,8 @@ def facet_table(model: SlopeModel, point_facet: np.ndarray) -> pd.DataFrame:
         area = area_uv / max(abs(nface[2]), 1e-3)
         tl = _trace_length(xl - c, n)
         ci = np.argmin(((xl - c) ** 2).sum(1))
-        jrc, _, rms = facet_jrc(model, f, xl[ci], n)
+        pend.append((f, xl[ci], n))
+        jrc, rms = np.nan, np.nan
         rows.append(
             dict(
                 facet_id=f,
@@ -141,9 +194,15 @@ def facet_table(model: SlopeModel, point_facet: np.ndarray) -> pd.DataFrame:
                 curvature_radius_m=float(model.planes["curvature_radius_m"][p]),
             )
         )
+    scores = facet_jrc_batch(
+        model, [x[0] for x in pend], [x[1] for x in pend], [x[2] for x in pend]
+    )
+    for row, (jrc, _z2, rms) in zip(rows, scores, strict=True):
+        row["jrc"], row["roughness_rms_mm"] = jrc, rms
     a = model.arrays
     for s in range(len(a["SD"])):
         p = int(model.slot_plane[s])
+        wjrc, _wz2, wrms = wall_jrc(model, s)
         for wall in (0, 1):
             nf = a["SN"][s] * (1.0 if wall == 0 else -1.0)
             dd = a["SD"][s] + (a["SA"][s] if wall == 1 else 0.0)
@@ -164,8 +223,8 @@ def facet_table(model: SlopeModel, point_facet: np.ndarray) -> pd.DataFrame:
                     n_points=int(counts[fid]),
                     area_m2=a["SL"][s] * a["SDEP"][s],
                     trace_length_m=float(a["SL"][s]),
-                    jrc=np.nan,
-                    roughness_rms_mm=0.0,
+                    jrc=wjrc,
+                    roughness_rms_mm=wrms,
                     aperture_mm=float(a["SA"][s] * 1000.0),
                     pair_facet_id=model.wall_base + 2 * s + (1 - wall),
                     waviness_amplitude_m=0.0,
