@@ -123,6 +123,46 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
     info = generate_site(args.scenario, n_points=args.points, seed=args.seed, out_dir=args.out)
     print(f"synthetic site written to {info.out_dir} (cloud {info.cloud}, truth {info.truth_dir})")
+    if args.images:
+        from jointmap.synth.imagery import render_site_images
+
+        w, h = args.image_size
+        img = render_site_images(
+            info.out_dir, info.out_dir, n_images=args.images, width=w, height=h, seed=args.seed,
+            gnss=args.gnss,
+        )  # fmt: skip
+        print(
+            f"{len(img.images)} images ({w}x{h}, {img.n_boxes} boxes, "
+            f"{img.seconds_per_image:.1f} s/image) in {img.out_dir / 'images'}"
+        )
+    return 0
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
+    if not (16 <= w <= 8000 and 16 <= h <= 8000):
+        raise argparse.ArgumentTypeError(f"image size must be 16..8000 px, got {text!r}")
+    return w, h
+
+
+def _cmd_synth_dataset(args: argparse.Namespace) -> int:
+    from jointmap.synth import SCENARIOS
+    from jointmap.synth.dataset import make_dataset
+
+    scenarios = args.scenarios or sorted(SCENARIOS)
+    unknown = [s for s in scenarios if s not in SCENARIOS]
+    if unknown:
+        raise ConfigError(
+            f"unknown scenario {unknown[0]!r} (allowed: {', '.join(sorted(SCENARIOS))})"
+        )
+    data_yaml = make_dataset(
+        args.out, scenarios=scenarios, seeds=args.seeds,
+        images_per_site=args.images_per_site, image_size=args.image_size,
+    )  # fmt: skip
+    print(f"dataset written: {data_yaml}")
     return 0
 
 
@@ -303,7 +343,20 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--points", type=_positive_int, required=True, help="number of TLS points")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--out", required=True, help="output site folder")
+    q.add_argument("--images", type=int, default=0, help="also render N UAV photographs")
+    q.add_argument("--image-size", type=_image_size, default=(1024, 768), help="WxH pixels")
+    q.add_argument(
+        "--gnss", choices=["consumer", "rtk", "none"], default="consumer", help="poses.csv noise"
+    )
     q.set_defaults(func=_cmd_synth)
+
+    q = sub.add_parser("synth-dataset", help="render a YOLO detection dataset of synthetic sites")
+    q.add_argument("--out", required=True, help="dataset folder (data.yaml, images/, labels/)")
+    q.add_argument("--scenarios", nargs="*", help="default: all scenarios")
+    q.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    q.add_argument("--images-per-site", type=_positive_int, default=20)
+    q.add_argument("--image-size", type=_image_size, default=(1024, 768), help="WxH pixels")
+    q.set_defaults(func=_cmd_synth_dataset)
 
     q = sub.add_parser("check-config", help="validate config.yaml and the site table")
     q.add_argument("--configfile", default=str(REPO_ROOT / "config" / "config.yaml"))
