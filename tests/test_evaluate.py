@@ -122,3 +122,17 @@ def test_truth_rois_boxes_missed_and_false():
         assert seen == (f not in info["missed_facets"])
     # a true box holds its whole facet and nothing of the neighbours 1 m away
     assert all(len(np.unique(fid[r])) == 1 and len(r) == 400 for r in rois[:18])
+
+
+def test_orientation_errors_fold_vertical_flips_only():
+    from jointmap.evaluate.metrics import orientation_errors_deg
+
+    # truth 89/010 vs prediction 89.5/190: the same near-vertical plane, normal flipped
+    dip_e, dd_e = orientation_errors_deg(
+        np.array([89.5, 30.0]),
+        np.array([190.0, 190.0]),
+        np.array([89.0, 30.0]),
+        np.array([10.0, 10.0]),
+    )
+    np.testing.assert_allclose(dip_e, [1.5, 0.0])
+    np.testing.assert_allclose(np.abs(dd_e), [0.0, 180.0])  # a 30-deg plane is not folded

@@ -22,6 +22,7 @@ __all__ = [
     "match_planes",
     "angle_diff_deg",
     "axial_angle_deg",
+    "orientation_errors_deg",
     "evaluate_segmentation",
 ]
 
@@ -95,6 +96,28 @@ def match_planes(
 def angle_diff_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Signed smallest difference a - b of azimuths (deg), wrapped to [-180, 180)."""
     return (np.asarray(a, float) - np.asarray(b, float) + 180.0) % 360.0 - 180.0
+
+
+def orientation_errors_deg(
+    dip_pred: np.ndarray, dd_pred: np.ndarray, dip_true: np.ndarray, dd_true: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Dip and dip-direction errors (deg) of predicted planes against truth, axially.
+
+    A plane's upward normal is undefined for a vertical plane: a near-vertical plane whose
+    fitted normal crossed the horizon is reported as (dip, dd) while the truth reads
+    (~dip, dd + 180). Both normals of the prediction are therefore compared, the lower
+    hemisphere one written as (180 - dip, dd + 180), and the representation nearer the
+    truth (in dip-direction) is used; for planes with dip well below 90 deg this is always
+    the upward one, so nothing changes there.
+    """
+    alt_dip = 180.0 - dip_pred
+    alt_dd = (dd_pred + 180.0) % 360.0
+    d_up = angle_diff_deg(dd_pred, dd_true)
+    d_alt = angle_diff_deg(alt_dd, dd_true)
+    use_alt = (np.abs(d_alt) < np.abs(d_up)) & (np.abs(alt_dip - dip_true) < 10.0)
+    dip_err = np.where(use_alt, alt_dip - dip_true, dip_pred - dip_true)
+    dd_err = np.where(use_alt, d_alt, d_up)
+    return dip_err, dd_err
 
 
 def axial_angle_deg(n1: np.ndarray, n2: np.ndarray) -> np.ndarray:
@@ -206,10 +229,14 @@ def evaluate_segmentation(
     }
     if tf is not None:
         t, p = tf.reset_index(), pp.reset_index()
-        out["dip_rmse_deg"] = _rmse(p["dip"].to_numpy() - t["dip"].to_numpy())
-        out["dip_direction_rmse_deg"] = _rmse(
-            angle_diff_deg(p["dip_direction"].to_numpy(), t["dip_direction"].to_numpy())
+        dip_err, dd_err = orientation_errors_deg(
+            p["dip"].to_numpy(float),
+            p["dip_direction"].to_numpy(float),
+            t["dip"].to_numpy(float),
+            t["dip_direction"].to_numpy(float),
         )
+        out["dip_rmse_deg"] = _rmse(dip_err)
+        out["dip_direction_rmse_deg"] = _rmse(dd_err)
         out["normal_angle_rmse_deg"] = _rmse(axial_angle_deg(_normals(p), _normals(t)))
         out["trace_length_rel_error"] = _mean(
             np.abs(p["trace_length_m"].to_numpy() - t["trace_length_m"].to_numpy())
