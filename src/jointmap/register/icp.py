@@ -1,0 +1,247 @@
+"""Trimmed, scaled point-to-plane ICP of a sparse SfM cloud to the TLS cloud.
+
+Each iteration pairs every moving point with its nearest TLS point (cKDTree), drops pairs
+farther than the current correspondence distance and residuals beyond 3 robust sigmas
+(trimming SfM outliers), and solves the linearised point-to-plane problem for 7 parameters
+(scale about the inlier centroid, small rotation, translation) by Huber-weighted least
+squares. Coarse-to-fine: the TLS cloud is voxel-thinned (normals over a matching radius) for
+the first levels, so metre-scale GNSS errors fall inside the basin of convergence.
+Convergence: the change of the mean absolute point-to-plane residual between successive
+iterations is below ``tol`` (the paper's 0.5 mm).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from jointmap.register.similarity import Similarity
+
+__all__ = ["IcpResult", "TargetSurface", "scaled_icp", "point_to_plane"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class TargetSurface:
+    """A reference surface: points (local frame), unit normals and their k-d tree."""
+
+    xyz: np.ndarray
+    normals: np.ndarray
+    tree: cKDTree = field(repr=False)
+
+    @classmethod
+    def build(cls, xyz: np.ndarray, *, voxel: float | None = None, k: int = 16):
+        """Normals by PCA over ``k`` neighbours (after voxel thinning where given)."""
+        xyz = np.asarray(xyz, float)
+        if voxel:
+            key = np.floor(xyz / voxel).astype(np.int64)
+            _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+            inv = inv.ravel()
+            sums = np.zeros((len(cnt), 3))
+            np.add.at(sums, inv, xyz)
+            xyz = sums / cnt[:, None]
+        tree = cKDTree(xyz)
+        k = min(k, len(xyz))
+        _, nb = tree.query(xyz, k=k, workers=-1)
+        P = xyz[nb] - xyz[nb].mean(axis=1, keepdims=True)
+        C = np.einsum("nki,nkj->nij", P, P)
+        _, vec = np.linalg.eigh(C)
+        return cls(xyz, vec[:, :, 0].copy(), tree)
+
+
+def point_to_plane(surface: TargetSurface, pts: np.ndarray, max_dist: float = np.inf):
+    """(signed point-to-plane residual, NN distance, NN index); NaN / inf beyond
+    ``max_dist``."""
+    d, idx = surface.tree.query(pts, distance_upper_bound=max_dist, workers=-1)
+    ok = np.isfinite(d)
+    r = np.full(len(pts), np.nan)
+    j = idx[ok]
+    r[ok] = np.einsum("ij,ij->i", pts[ok] - surface.xyz[j], surface.normals[j])
+    return r, d, idx
+
+
+@dataclass
+class IcpResult:
+    transform: Similarity  # src -> target frame
+    residual_m: np.ndarray  # signed point-to-plane, per source point (NaN: no partner)
+    distance_m: np.ndarray  # NN distance (inf: none within the last max distance)
+    inlier: np.ndarray  # bool, last iteration's trimmed set
+    iterations: int
+    converged: bool
+    history: list = field(default_factory=list)
+
+    @property
+    def rmse(self) -> float:
+        r = self.residual_m[self.inlier]
+        return float(np.sqrt(np.mean(r**2))) if len(r) else float("nan")
+
+
+def _robust_sigma(r: np.ndarray) -> float:
+    return float(1.4826 * np.median(np.abs(r - np.median(r)))) if len(r) else 0.0
+
+
+def _icp_level(src, surf, T: Similarity, *, max_dist, min_dist, max_iter, tol, trim,
+               with_scale, k_sigma=3.0, history=None):  # fmt: skip
+    prev = None
+    converged = False
+    dmax = float(max_dist)
+    it = 0
+    inl = np.zeros(len(src), bool)
+    for it in range(1, max_iter + 1):  # noqa: B007 - `it` is returned
+        P = T.apply(src)
+        r, d, idx = point_to_plane(surf, P, dmax)
+        ok = np.isfinite(d)
+        if ok.sum() < 10:
+            logger.warning("icp: only %d correspondences within %.3g m", int(ok.sum()), dmax)
+            break
+        sig = max(_robust_sigma(r[ok]), 1e-6)
+        inl = ok & (np.abs(np.nan_to_num(r, nan=np.inf)) <= max(k_sigma * sig, min_dist / 3))
+        if trim < 1.0 and inl.sum() > 20:
+            cut = np.quantile(d[inl], trim)
+            inl &= d <= cut
+        if inl.sum() < 10:
+            break
+        mean_abs = float(np.mean(np.abs(r[inl])))
+        if history is not None:
+            history.append({"max_dist": dmax, "n_inliers": int(inl.sum()), "mean_abs": mean_abs,
+                            "sigma": sig, "scale": T.s})  # fmt: skip
+        if prev is not None and abs(prev - mean_abs) < tol:
+            converged = True
+            break
+        prev = mean_abs
+        p, q_n = P[inl], surf.normals[idx[inl]]
+        c = p.mean(axis=0)
+        pc = p - c
+        rr = r[inl]
+        w = np.minimum(1.0, 1.5 * sig / np.maximum(np.abs(rr), 1e-12))  # Huber
+        A = np.column_stack([np.einsum("ij,ij->i", q_n, pc), np.cross(pc, q_n), q_n])
+        if not with_scale:
+            A[:, 0] = 0.0
+        sw = np.sqrt(w)[:, None]
+        x, *_ = np.linalg.lstsq(A * sw, -rr * sw[:, 0], rcond=None)
+        sig_s, omega, dt = float(x[0]), x[1:4], x[4:7]
+        dR = Rotation.from_rotvec(omega).as_matrix()
+        step = Similarity(1.0 + sig_s, dR, c + dt - (1.0 + sig_s) * dR @ c)
+        T = step.compose(T)
+        # shrink the correspondence distance towards the residual level
+        dmax = max(min_dist, min(dmax, 6.0 * sig + 0.5 * np.linalg.norm(dt)))
+    return T, inl, it, converged, dmax
+
+
+def scaled_icp(
+    src: np.ndarray,
+    target_xyz: np.ndarray,
+    init: Similarity | None = None,
+    *,
+    voxels: Sequence[float | None] = (1.0, 0.3, None),
+    max_dist: float = 3.0,
+    min_dist: float | None = None,
+    max_iter: int = 60,
+    tol: float = 5e-4,
+    trim: float = 0.95,
+    with_scale: bool = True,
+    scale_from_level: int = -1,
+    n_starts: int = 1,
+    start_rot_deg: float = 10.0,
+    start_trans_m: float = 2.0,
+    seed: int = 0,
+    surfaces: Sequence[TargetSurface] | None = None,
+) -> IcpResult:
+    """Register ``src`` (N, 3) to the surface sampled by ``target_xyz`` (M, 3).
+
+    Parameters
+    ----------
+    init : Similarity
+        Initial src -> target transform (e.g. from GNSS camera centres).
+    voxels : sequence
+        Coarse-to-fine target thinning per level (m); ``None`` = full resolution.
+    max_dist : float
+        Initial correspondence distance (m), ~ 2-3 x the initial misalignment.
+    min_dist : float
+        Floor of the correspondence distance (default: 5 x the target median spacing).
+    tol : float
+        Convergence on the change of the mean |point-to-plane residual| (m).
+    trim : float
+        Keep this quantile of the NN distances among the residual inliers.
+    with_scale, scale_from_level : bool, int
+        Estimate the scale, from this level on (default: the last level only; coarse levels
+        are rigid, as a free scale there can shrink the model into a local minimum).
+    n_starts, start_rot_deg, start_trans_m, seed : int, float, float, int
+        Multi-start for a poor initial guess (consumer GNSS): the coarse levels are run from
+        ``init`` and from ``n_starts - 1`` random perturbations (rotation up to
+        ``start_rot_deg`` about the model centroid, shift up to ``start_trans_m``); the start
+        with the smallest robust residual (points without a partner count as the
+        correspondence distance) goes on to the finer levels; the search stops at the first
+        start whose median residual is under a quarter of ``min_dist``.
+    """
+    src = np.asarray(src, float)
+    T = init if init is not None else Similarity.identity()
+    if surfaces is None:
+        surfaces = [TargetSurface.build(target_xyz, voxel=v) for v in voxels]
+    full = surfaces[-1]
+    if min_dist is None:
+        dd, _ = full.tree.query(full.xyz[:: max(1, len(full.xyz) // 20000)], k=2)
+        min_dist = 5.0 * float(np.median(dd[:, 1]))
+    n_lv = len(surfaces)
+    first_scaled = scale_from_level % n_lv
+    floors = [min_dist if lvl == n_lv - 1 else max(min_dist, 2.0 * (voxels[lvl] or 0))
+              for lvl in range(n_lv)]  # fmt: skip
+
+    def run_levels(T, levels, history, max_iter_lv):
+        dmax, total, converged, inl = max_dist, 0, False, np.zeros(len(src), bool)
+        for lvl in levels:
+            T, inl, it, converged, dmax = _icp_level(
+                src, surfaces[lvl], T, max_dist=max(dmax, floors[lvl]), min_dist=floors[lvl],
+                max_iter=max_iter_lv, tol=tol, trim=trim,
+                with_scale=with_scale and lvl >= first_scaled, history=history,
+            )  # fmt: skip
+            total += it
+            logger.debug("icp level %d: %d it, scale %.5f, %d inliers, converged %s",
+                         lvl, it, T.s, int(inl.sum()), converged)  # fmt: skip
+        return T, inl, total, converged, dmax
+
+    history: list = []
+    coarse = list(range(n_lv - 1))
+    total = 0
+    if n_starts > 1 and coarse:
+        rng = np.random.default_rng(seed)
+        c0 = T.apply(src).mean(axis=0)
+        starts = [T]
+        for _ in range(n_starts - 1):
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            dR = Rotation.from_rotvec(np.radians(start_rot_deg) * rng.uniform() * axis).as_matrix()
+            dt = rng.uniform(-1, 1, 3) * start_trans_m
+            starts.append(Similarity(1.0, dR, c0 + dt - dR @ c0).compose(T))
+        best = (np.inf, T)
+        cap = max(floors[coarse[-1]], 1.0)
+        for S in starts:
+            Ts, _, it, _, _ = run_levels(S, coarse, None, max(10, max_iter // 3))
+            total += it
+            r, d, _ = point_to_plane(surfaces[coarse[-1]], Ts.apply(src), cap)
+            score = float(np.median(np.where(np.isfinite(r), np.abs(r), cap)))
+            if score < best[0]:
+                best = (score, Ts)
+            if best[0] < 0.25 * min_dist:  # clearly inside the basin: stop searching
+                break
+        T = best[1]
+        logger.info("icp: best of %d starts, coarse median residual %.3f m", n_starts, best[0])
+        T, inl, it, converged, dmax = run_levels(T, coarse + [n_lv - 1], history, max_iter)
+    else:
+        T, inl, it, converged, dmax = run_levels(T, list(range(n_lv)), history, max_iter)
+    total += it
+    logger.info("icp: %d iterations, scale %.5f, %d inliers, converged %s",
+                total, T.s, int(inl.sum()), converged)  # fmt: skip
+    P = T.apply(src)
+    r, d, _ = point_to_plane(full, P, dmax)
+    ok = np.isfinite(r)
+    sig = max(_robust_sigma(r[ok]), 1e-6) if ok.any() else 0.0
+    inlier = ok & (np.abs(np.nan_to_num(r, nan=np.inf)) <= max(3.0 * sig, min_dist / 3))
+    r_all, d_all, _ = point_to_plane(full, P)  # residual of every point, no distance cap
+    return IcpResult(T, r_all, d_all, inlier, total, converged, history)
