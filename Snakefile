@@ -10,6 +10,10 @@ configfile: os.path.join(workflow.basedir, "config", "config.yaml")
 
 include: "rules/common.smk"
 include: "rules/ingest.smk"
+include: "rules/sfm.smk"
+include: "rules/register.smk"
+include: "rules/detect.smk"
+include: "rules/roi.smk"
 include: "rules/segment.smk"
 include: "rules/analyse.smk"
 include: "rules/evaluate.smk"

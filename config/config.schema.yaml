@@ -46,6 +46,79 @@ properties:
         maximum: 100
         default: 3.0
         description: standard deviations above the mean kNN distance that flag a point
+  sfm:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      camera_model:
+        type: string
+        enum: [SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV]
+        default: SIMPLE_RADIAL
+        description: COLMAP camera model
+      matcher:
+        type: string
+        enum: [auto, exhaustive, sequential, spatial]
+        default: auto
+        description: feature matching strategy
+      max_image_size:
+        type: integer
+        minimum: 64
+        maximum: 20000
+        default: 3200
+        description: longest image side for feature extraction (px)
+      max_num_features:
+        type: integer
+        minimum: 100
+        maximum: 100000
+        default: 8192
+        description: SIFT features per image
+      min_registered_share:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.5
+        description: share of registered images below which the result is degraded
+  register:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      gnss_sigma_m:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1000
+        default: 3.0
+        description: camera-centre noise (m)
+      icp_starts:
+        type: integer
+        minimum: 1
+        maximum: 1000
+        default: 32
+        description: ICP multi-start count
+  roi:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      margin_frac:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.05
+        description: box growth (share of its size)
+      min_points:
+        type: integer
+        minimum: 1
+        maximum: 100000000
+        default: 50
+        description: smallest ROI
+      merge_overlap:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.5
+        description: overlap share that merges two candidate ROIs
   segment:
     type: object
     additionalProperties: false

@@ -25,6 +25,25 @@ ingest:
   outlier_k: 16
   outlier_std_ratio: 3.0
 
+sfm:
+  # Structure from motion (pycolmap, CPU) of the site's photographs.
+  camera_model: SIMPLE_RADIAL    # COLMAP camera model (SIMPLE_RADIAL, PINHOLE, OPENCV, ...)
+  matcher: auto                  # auto: exhaustive up to 50 images, else spatial (GPS) / sequential
+  max_image_size: 3200           # images are downscaled to this longest side for features (px)
+  max_num_features: 8192         # SIFT features per image
+  min_registered_share: 0.5      # fewer registered images than this share -> flagged degraded
+
+register:
+  # SfM model -> TLS frame: robust similarity to the GNSS centres, then scaled ICP.
+  gnss_sigma_m: 3.0              # camera-centre noise (m): ~3 consumer GNSS, 0.03 RTK
+  icp_starts: 32                 # multi-start of the coarse ICP levels (1: trust the GNSS fit)
+
+roi:
+  # Detection boxes -> 3D regions of interest.
+  margin_frac: 0.05              # boxes grow by this share of their size on every side
+  min_points: 50                 # candidate ROIs with fewer visible points are dropped
+  merge_overlap: 0.5             # candidates sharing this share of the smaller one merge
+
 segment:
   # Point-cloud segmentation (PCA normals -> set detection on the sphere -> connected
   # exposures -> MSAC planes -> parameters). Distances ending in _spacings are multiples of

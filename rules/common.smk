@@ -17,6 +17,14 @@ try:
 except ConfigError as exc:
     _stop(exc)
 
+for _s in SITES.values():
+    if _s.mode == "guided":
+        print(
+            f"jointmap: warning: site '{_s.site}': images without labels: no detector is "
+            "shipped yet, so it is segmented unguided (SfM and registration still run)",
+            file=sys.stderr,
+        )
+
 RESULTS = config["results"].rstrip("/")
 LOGS = config["logs"].rstrip("/")
 BENCH = config["benchmarks"].rstrip("/")
@@ -34,6 +42,55 @@ def get_cloud(wildcards):
 def get_ingest_mem_mb(wildcards, input):
     """~160 bytes per point (float64 xyz, kNN, LAZ buffers); at least 1 GB."""
     return max(1000, int(input.size_mb * 12))
+
+
+def get_images(wildcards):
+    """The site's photograph folder."""
+    return str(SITES[wildcards.site].images)
+
+
+def get_labels(wildcards):
+    """The site's folder of YOLO label files (labels mode)."""
+    return str(SITES[wildcards.site].labels)
+
+
+def get_sfm_dir(wildcards):
+    return f"{RESULTS}/{wildcards.site}/sfm"
+
+
+def get_register_dir(wildcards):
+    return f"{RESULTS}/{wildcards.site}/register"
+
+
+def get_register_input(wildcards):
+    """SfM outputs, the ingested cloud, the photographs (EXIF GPS) and the poses file."""
+    s = SITES[wildcards.site]
+    base = f"{RESULTS}/{wildcards.site}"
+    out = {
+        "cloud": f"{base}/cloud.laz",
+        "images_table": f"{base}/sfm/images.parquet",
+        "sparse": f"{base}/sfm/sparse.laz",
+        "images": str(s.images),
+    }
+    if s.poses is not None:
+        out["poses"] = str(s.poses)
+    return out
+
+
+def get_truth_cameras(wildcards):
+    """truth/cameras.csv of a synthetic site with rendered images (checkpoints), or None."""
+    truth = SITES[wildcards.site].truth
+    path = truth / "cameras.csv" if truth is not None else None
+    return str(path) if path is not None and path.is_file() else None
+
+
+def get_segment_input(wildcards):
+    """The cloud, plus the ROI members for sites with boxes (labels mode)."""
+    base = f"{RESULTS}/{wildcards.site}"
+    out = {"cloud": f"{base}/cloud.laz"}
+    if SITES[wildcards.site].mode == "labels":
+        out["members"] = f"{base}/roi/members.parquet"
+    return out
 
 
 def get_slope(wildcards):
@@ -87,6 +144,23 @@ def site_outputs(name):
             "planes.ply",
         )
     ]
+    mode = SITES[name].mode
+    if mode in ("guided", "labels"):
+        out += [
+            f"{base}/sfm/{f}"
+            for f in ("cameras.parquet", "images.parquet", "sparse.laz")
+        ]
+        out += [
+            f"{base}/register/{f}"
+            for f in (
+                "transform.json",
+                "residuals.parquet",
+                "cameras_world.parquet",
+                "metrics.json",
+            )
+        ]
+    if mode == "labels":
+        out += [f"{base}/detect/detections.parquet", f"{base}/roi/rois.parquet"]
     if SITES[name].truth is not None:
         out.append(f"{base}/evaluate/metrics.json")
     return out

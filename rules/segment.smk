@@ -1,6 +1,6 @@
 rule segment:
     input:
-        cloud=f"{RESULTS}/{{site}}/cloud.laz",
+        unpack(get_segment_input),
     output:
         labels=f"{RESULTS}/{{site}}/segment/labels.laz",
         planes=f"{RESULTS}/{{site}}/segment/planes.parquet",

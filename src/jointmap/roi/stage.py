@@ -1,0 +1,86 @@
+"""The ``detect`` (labels mode) and ``roi`` stages on files."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import pandas as pd
+
+from jointmap.detect.yolo_labels import read_yolo_labels
+from jointmap.io import read_cloud, read_table, write_table
+from jointmap.roi.backproject import rois_from_boxes
+from jointmap.roi.project import Camera, quat2rotmat
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["cameras_from_table", "detect_labels_stage", "roi_stage"]
+
+
+def detect_labels_stage(labels_dir, image_dir, out_detections) -> pd.DataFrame:
+    """Write ``detect/detections.parquet`` from the site's YOLO label files (score 1)."""
+    t0 = time.perf_counter()
+    det = read_yolo_labels(labels_dir, image_dir)
+    if det.empty:
+        logger.warning("detect: no boxes in %s: segmentation will have no ROI", labels_dir)
+    write_table(
+        det,
+        out_detections,
+        stage="detect",
+        config={"mode": "labels"},
+        inputs=[labels_dir],
+        wall_time_s=time.perf_counter() - t0,
+    )
+    logger.info("detect: %d boxes in %d images (labels mode)", len(det), det["image"].nunique())
+    return det
+
+
+def cameras_from_table(cams: pd.DataFrame) -> dict[str, Camera]:
+    """Registered cameras from ``register/cameras_world.parquet`` (world frame)."""
+    out = {}
+    for r in cams.itertuples(index=False):
+        if not bool(getattr(r, "registered", True)):
+            continue
+        rot = quat2rotmat(r.qw, r.qx, r.qy, r.qz)
+        centre = np.array([r.x, r.y, r.z], dtype=np.float64)
+        out[r.image] = Camera(
+            rotation=rot,
+            translation=-rot @ centre,
+            fx=float(r.fx),
+            fy=float(r.fy),
+            cx=float(r.cx),
+            cy=float(r.cy),
+            width=int(r.width),
+            height=int(r.height),
+            k1=float(getattr(r, "k1", 0.0) or 0.0),
+        )
+    return out
+
+
+def roi_stage(
+    cloud_path, detections_path, cameras_path, stats_path, out_rois, out_members, *, config=None
+):
+    """Back-project every detection box into the cloud: ``roi/rois.parquet`` and
+    ``roi/members.parquet`` (roi_id, point_id). Outlier points are never ROI members."""
+    t0 = time.perf_counter()
+    cfg = {"margin_frac": 0.05, "min_points": 50, "merge_overlap": 0.5, **dict(config or {})}
+    cloud = read_cloud(cloud_path)
+    det = read_table(detections_path)
+    cams = cameras_from_table(read_table(cameras_path))
+    spacing = float(read_table(stats_path)["median_spacing_m"].iloc[0])
+    keep = np.ones(len(cloud.xyz), bool)
+    if "outlier" in cloud.dims:
+        keep = np.asarray(cloud.dims["outlier"]) == 0
+    idx = np.flatnonzero(keep)
+    pid = np.asarray(cloud.dims.get("point_id", np.arange(len(cloud.xyz))), np.uint64)
+    res = rois_from_boxes(cloud.xyz[idx], cams, det, spacing_m=spacing, point_ids=pid[idx], **cfg)
+    inputs = [cloud_path, detections_path, cameras_path]
+    extra = {"warnings": res.warnings[:200], "n_warnings": len(res.warnings)}
+    wall = time.perf_counter() - t0
+    write_table(
+        res.rois, out_rois, stage="roi", config=cfg, inputs=inputs, wall_time_s=wall, extra=extra
+    )
+    write_table(res.members, out_members, stage="roi", config=cfg, inputs=inputs, wall_time_s=wall)
+    logger.info("roi: %d ROIs from %d boxes (%.1f s)", len(res.rois), len(det), wall)
+    return res
