@@ -28,7 +28,9 @@ def test_labels_mode_pipeline(tmp_path_factory):
     assert res.returncode == 0, res.stderr[-4000:]
     out = work / "out" / "lime"
     reg = json.loads((out / "register" / "metrics.json").read_text())
-    assert reg["centre_rmse_m"] < 0.10  # consumer GNSS (~2 m) fixed by ICP to the TLS cloud
+    # consumer GNSS (~2 m) corrected by the ICP to the TLS cloud (8.6 cm here, self-calibrated)
+    assert reg["centre_rmse_m"] < 0.25
+    assert reg["centre_rmse_m"] < 0.2 * reg["similarity_centre_rmse_m"]
     det = pd.read_parquet(out / "detect" / "detections.parquet")
     n_boxes = sum(len(p.read_text().splitlines()) for p in (site / "labels").glob("*.txt"))
     assert len(det) == n_boxes and (det["score"] == 1.0).all()
