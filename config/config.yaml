@@ -42,7 +42,7 @@ roi:
   # Detection boxes -> 3D regions of interest.
   margin_frac: 0.05              # boxes grow by this share of their size on every side
   min_points: 50                 # candidate ROIs with fewer visible points are dropped
-  merge_overlap: 0.5             # candidates sharing this share of the smaller one merge
+  merge_overlap: 0.5             # candidates whose point sets have IoU >= this merge
 
 segment:
   # Point-cloud segmentation (PCA normals -> set detection on the sphere -> connected

@@ -25,6 +25,7 @@ logger = logging.getLogger("jointmap.cli")
 DEMO_SCENARIO = "limestone_blocky"
 DEMO_POINTS = 300_000
 DEMO_SEED = 1
+DEMO_IMAGES = 12
 
 
 def _cmd_ingest(args: argparse.Namespace) -> int:
@@ -191,38 +192,48 @@ def write_site_table(path: Path, rows: list[dict]) -> None:
         Path(tmp).write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-def _demo_site(workdir: Path, points: int, seed: int) -> dict:
-    """Generate the demo site once (reused when its site.yaml says it matches)."""
+def _demo_site(workdir: Path, points: int, seed: int, n_images: int) -> dict:
+    """Generate the demo site once (reused when its site.yaml and photographs match)."""
     import yaml
 
     from jointmap.synth import generate_site
 
     site_dir = workdir / "data" / f"demo_{DEMO_SCENARIO}"
     meta = site_dir / "site.yaml"
-    reuse = False
-    if meta.is_file():
-        doc = yaml.safe_load(meta.read_text(encoding="utf-8")) or {}
-        reuse = (
-            doc.get("scenario") == DEMO_SCENARIO
-            and doc.get("n_points") == points
-            and doc.get("seed") == seed
-        )
+    doc = yaml.safe_load(meta.read_text(encoding="utf-8")) if meta.is_file() else {}
+    doc = doc or {}
+    n_have = len(list((site_dir / "images").glob("*.jpg"))) if site_dir.is_dir() else 0
+    reuse = (
+        doc.get("scenario") == DEMO_SCENARIO
+        and doc.get("n_points") == points
+        and doc.get("seed") == seed
+        and n_have == n_images
+    )
     if reuse:
-        doc = yaml.safe_load(meta.read_text(encoding="utf-8"))
-        slope = (doc["slope"]["dip_direction"], doc["slope"]["dip"], doc["friction_angle"])
         logger.info("demo site %s is up to date", site_dir)
     else:
         logger.info("generating demo site (%s, %d points, seed %d)", DEMO_SCENARIO, points, seed)
-        info = generate_site(DEMO_SCENARIO, n_points=points, seed=seed, out_dir=site_dir)
-        slope = (info.slope_dip_direction, info.slope_dip, info.friction_angle)
-    return {
+        generate_site(DEMO_SCENARIO, n_points=points, seed=seed, out_dir=site_dir)
+        if n_images:
+            from jointmap.synth.imagery import render_site_images
+
+            logger.info("rendering %d demo photographs", n_images)
+            render_site_images(
+                site_dir, site_dir, n_images=n_images, width=1024, height=768, seed=seed
+            )
+        doc = yaml.safe_load(meta.read_text(encoding="utf-8"))
+    row = {
         "site": "demo",
         "cloud": str((site_dir / "cloud.las").relative_to(workdir)),
         "truth": str((site_dir / "truth").relative_to(workdir)),
-        "slope_dip_direction": slope[0],
-        "slope_dip": slope[1],
-        "friction_angle": slope[2],
+        "slope_dip_direction": doc["slope"]["dip_direction"],
+        "slope_dip": doc["slope"]["dip"],
+        "friction_angle": doc["friction_angle"],
     }
+    if n_images:
+        for col, rel in (("images", "images"), ("labels", "labels"), ("poses", "poses.csv")):
+            row[col] = str((site_dir / rel).relative_to(workdir))
+    return row
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -230,7 +241,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     workdir = Path(args.workdir).resolve()
     workdir.mkdir(parents=True, exist_ok=True)
-    row = _demo_site(workdir, args.points, args.seed)
+    row = _demo_site(workdir, args.points, args.seed, args.images)
     write_site_table(workdir / "sites.tsv", [row])
     snakemake = shutil.which("snakemake", path=str(Path(sys.executable).parent)) or "snakemake"
     cmd = [
@@ -368,6 +379,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--points", type=_positive_int, default=DEMO_POINTS)
     q.add_argument("--seed", type=int, default=DEMO_SEED)
     q.add_argument("--cores", type=_positive_int, default=os.cpu_count() or 1)
+    q.add_argument(
+        "--images",
+        type=int,
+        default=DEMO_IMAGES,
+        help="UAV photographs to render (0: TLS only, unguided); default %(default)s",
+    )
     q.set_defaults(func=_cmd_demo)
     return p
 

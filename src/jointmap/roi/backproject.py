@@ -2,8 +2,8 @@
 
 Each box is back-projected through its registered camera: the cloud points that project
 inside the box (enlarged by a margin) and are visible from that camera form a candidate
-ROI; candidates of one discontinuity seen in several images (point sets overlapping by at
-least ``merge_overlap`` of the smaller one) are merged.
+ROI; candidates of one discontinuity seen in several images (point-set IoU at least
+``merge_overlap``) are merged.
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ def rois_from_boxes(
     min_points : int
         Candidate ROIs with fewer points are dropped (warning).
     merge_overlap : float
-        Two candidates merge when they share at least this share of the smaller one.
+        Two candidates merge when the IoU of their point sets is at least this.
     point_ids : (N,) ndarray, optional
         Ids written to ``members.point_id`` (default 0..N-1).
     """
@@ -131,7 +131,9 @@ def rois_from_boxes(
     )
     inter = (a @ a.T).tocoo()
     sizes = np.array([len(c) for c in cand_points])
-    share = inter.data / np.minimum(sizes[inter.row], sizes[inter.col])
+    # point-set IoU: nested boxes (a small joint inside a big box) and neighbours that merely
+    # touch stay apart, the same joint seen from two viewpoints merges
+    share = inter.data / (sizes[inter.row] + sizes[inter.col] - inter.data)
     keep = share >= merge_overlap
     graph = sparse.coo_matrix(
         (np.ones(int(keep.sum())), (inter.row[keep], inter.col[keep])),
