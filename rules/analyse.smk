@@ -7,7 +7,11 @@ rule analyse:
         spacing=f"{RESULTS}/{{site}}/analyse/spacing.parquet",
         kinematics=f"{RESULTS}/{{site}}/analyse/kinematics.parquet",
         wedges=f"{RESULTS}/{{site}}/analyse/wedges.parquet",
-        stereonet_svg=f"{RESULTS}/{{site}}/analyse/stereonet.svg",
+        stereonet_svg=report(
+            f"{RESULTS}/{{site}}/analyse/stereonet.svg",
+            caption="../report/stereonet.rst",
+            category="Stereonets",
+        ),
         stereonet_png=f"{RESULTS}/{{site}}/analyse/stereonet.png",
         rose_svg=f"{RESULTS}/{{site}}/analyse/rose.svg",
     log:

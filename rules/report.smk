@@ -2,7 +2,11 @@ rule report:
     input:
         get_report_input,
     output:
-        html=f"{RESULTS}/{{site}}/report/report.html",
+        html=report(
+            f"{RESULTS}/{{site}}/report/report.html",
+            caption="../report/site_report.rst",
+            category="Site reports",
+        ),
     log:
         f"{LOGS}/{{site}}/report.log",
     benchmark:

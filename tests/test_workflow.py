@@ -110,3 +110,59 @@ def test_site_with_bad_cloud_fails_with_one_line_in_log(tmp_path):
     assert len(errors) == 1 and "broken.las" in errors[0]
     assert "Traceback" not in log
     assert not (tmp_path / "out" / "beta" / "cloud.laz").exists()
+
+
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-logging=stderr",
+    "--v=0",
+]
+
+
+def _chromium(page, profile, *extra):
+    import shutil
+    import subprocess
+
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert exe, "chromium is not installed (envs/apt.txt, envs/setup.sh)"
+    cmd = [exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *extra, page.as_uri()]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+
+
+def _console_errors(stderr: str) -> list[str]:
+    return [
+        ln for ln in stderr.splitlines() if "CONSOLE" in ln and ("rror" in ln or "Uncaught" in ln)
+    ]
+
+
+def test_report_renders_in_headless_chromium(run_dir, tmp_path):
+    # the check can fail: a page with a script error is caught
+    bad = tmp_path / "bad.html"
+    bad.write_text("<html><body><script>undefinedFunction();</script></body></html>")
+    assert _console_errors(_chromium(bad, tmp_path / "p0", "--dump-dom").stderr)
+
+    page = run_dir / "out" / "alpha" / "report" / "report.html"
+    res = _chromium(page, tmp_path / "p1", "--dump-dom")
+    assert res.returncode == 0
+    assert _console_errors(res.stderr) == [], res.stderr[-2000:]
+    dom = res.stdout
+    assert "<canvas" in dom and "Provenance" in dom and "<svg" in dom
+    shot = tmp_path / "report.png"
+    _chromium(page, tmp_path / "p2", "--window-size=1200,1600", f"--screenshot={shot}")
+    assert shot.is_file() and shot.stat().st_size > 20_000
+
+
+def test_snakemake_report(run_dir):
+    res = run_snakemake(
+        run_dir, "--config", "sites=my_sites.tsv", "results=out", "--report", "smk_report.html"
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    html = (run_dir / "smk_report.html").read_text(errors="replace")
+    assert "stereonet.svg" in html and "report.html" in html
