@@ -134,7 +134,7 @@ properties:
         type: integer
         minimum: 10000
         maximum: 100000000
-        default: 1500000
+        default: 800000
         description: largest working set
       normal_radius_spacings:
         type: number
@@ -254,6 +254,72 @@ properties:
         maximum: 10
         default: 0.1
         description: roughness window (m)
+      plane_normal_max_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 90
+        default: 12.0
+        description: normal agreement for a plane's band (deg)
+      plane_kde_cone_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 45
+        default: 9.0
+        description: plane-pole density cone (deg)
+      plane_peak_separation_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 90
+        default: 20.0
+        description: plane-pole peak separation (deg)
+      plane_min_set_share:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.04
+        description: smallest weighted share of planes per set
+      plane_assign_max_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 90
+        default: 30.0
+        description: largest plane-to-set angle (deg)
+      max_planes_per_exposure:
+        type: integer
+        minimum: 1
+        maximum: 100000000
+        default: 10000
+        description: most planes per exposure
+      part_connect_spacings:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 100
+        default: 2.5
+        description: plane piece connection distance / spacing
+      ground_max_dip_deg:
+        type: number
+        minimum: 0
+        maximum: 90
+        default: 5.0
+        description: ground plane dip limit (deg)
+      ground_band_m:
+        type: number
+        minimum: 0
+        maximum: 1000
+        default: 0.5
+        description: ground height band (m)
+      roughness_max_step_m:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.005
+        description: largest profile step for JRC (m)
+      roughness_hurst:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.7
+        description: Hurst exponent for the Z2 scale correction
       area_cell_spacings:
         type: number
         exclusiveMinimum: 0

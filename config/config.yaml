@@ -50,17 +50,25 @@ segment:
   # the cloud's median point spacing s (measured per cloud), so one config works across
   # scanners and densities; null means "derive from the data".
   voxel_spacings: 2.0            # working voxel edge / s (thinning for speed, averages noise)
-  max_working_points: 1500000    # voxel grows until the working set is at most this large
+  max_working_points: 800000     # voxel grows until the working set is at most this large
   normal_radius_spacings: 6.0    # PCA neighbourhood radius / s (k derived from it, 10-48)
   curvature_max: 0.02            # planar if change of curvature below max(this, 2x median)
   kde_cone_deg: 4.0              # pole-density smoothing cone for set detection (deg)
   peak_separation_deg: 12.0      # two set peaks closer than this are one set (deg)
   min_set_share: 0.02            # a set needs at least this share of planar points
   assign_max_deg: 20.0           # a normal farther than this from every set mean is unset
+  plane_normal_max_deg: 12.0     # points whose normal is farther than this from a plane do not
+                                 #   shape its residual band
   max_sets: 12                   # most sets reported
   unset_planes: true             # also form planes from planar points of no set (random joints)
+  plane_kde_cone_deg: 9.0        # sets from plane poles: density smoothing cone (deg)
+  plane_peak_separation_deg: 20.0  # plane-pole peaks closer than this are one set (deg)
+  plane_min_set_share: 0.04      # a set needs this share of the (sqrt-size weighted) planes
+  plane_assign_max_deg: 30.0     # a plane farther than this from every set mean is unset (-1)
+  max_planes_per_exposure: 10000 # most planes extracted from one connected exposure
   edge_angle_deg: 10.0           # largest normal angle between connected neighbours (deg)
   connect_spacings: 2.5          # longest neighbour-graph edge / working voxel edge
+  part_connect_spacings: 2.5     # a plane's inliers split into pieces farther apart than this / s
   ransac_distance_m: null        # MSAC inlier distance (m); null: max(3 sigma, 0.25 s)
   ransac_trials: 200             # MSAC hypotheses per exposure
   band_sigma: 3.0                # membership band = band_sigma x robust residual sigma
@@ -68,9 +76,14 @@ segment:
   merge_angle_deg: 8.0           # touching coplanar exposures closer than this are merged
   merge_distance_m: null         # coplanarity tolerance (m); null: max(3 sigma, 2 s)
   min_plane_points: 200          # planes with fewer points are dropped
+  ground_max_dip_deg: 5.0        # near-horizontal planes at the toe level are the scanned ground
+  ground_band_m: 0.5             #   (within this of the cloud's 1st-percentile height; only when
+                                 #   the cloud rises >= 5 m), and are dropped
   min_points: 500                # fewer valid points -> empty, flagged result
   roughness_step_spacings: 2.0   # Z2 profile sampling step / s (JRC depends on it)
   roughness_window_m: 0.1        # roughness profile window (Barton's 100 mm)
+  roughness_max_step_m: 0.005    # coarser profile steps than this: JRC not measured (NaN)
+  roughness_hurst: 0.7           # self-affine exponent scaling Z2 to the 1.27 mm JRC interval
   area_cell_spacings: 2.5        # raster cell for exposed area / s
   aperture_max_m: 0.03           # opposing walls farther apart than this are not a joint pair
   aperture_angle_deg: 3.0        # opposing walls must be parallel within this (deg)

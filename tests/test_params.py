@@ -143,5 +143,27 @@ def test_rough_plane_jrc_in_segmentation():
     dx = 2 * sp
     ana = np.sqrt(2) * (2 * 0.0015 / dx) * np.sin(np.pi * dx / 0.06) / 2 * np.sinc(dx / 0.06)
     assert r.planes["z2"].iloc[0] == pytest.approx(ana, rel=0.15)
-    assert abs(r.planes["jrc"].iloc[0] - jrc_from_z2(ana)[0]) < 2.0
+    # a 12 mm profile step cannot see JRC-scale asperities: JRC is not reported by default
+    assert dx > SegmentConfig().roughness_max_step_m
+    assert np.isnan(r.planes["jrc"].iloc[0])
     assert r.planes["roughness_rms_mm"].iloc[0] == pytest.approx(1.5 / np.sqrt(2), rel=0.2)
+    # allowed coarser steps: Z2 is scaled to the 1.27 mm interval, (dx / 1.27 mm)^(1 - H)
+    r2 = segment_cloud(pts + UTM, config=SegmentConfig(roughness_max_step_m=0.05))
+    want = jrc_from_z2(ana * (dx / 1.27e-3) ** 0.3)[0]
+    assert abs(r2.planes["jrc"].iloc[0] - want) < 2.0
+
+
+def test_joint_spacing_groups_coplanar_pieces():
+    from jointmap.params.spacing import joint_groups, joint_spacing_m
+
+    # three joints 1 m apart along z; the middle one exposed as two pieces 5 m apart
+    n = np.array([[0, 0, 1.0]] * 4)
+    c = np.array([[0, 0, 0.0], [0, 0, 1.0], [5, 0, 1.01], [0, 0, 2.0]])
+    lab = joint_groups(c, n, max_angle_deg=5, max_offset_m=0.05)
+    assert lab[1] == lab[2] and len(set(lab.tolist())) == 3
+    a = np.array([1.0, 1.0, 3.0, 1.0])  # area-weighted position of the middle joint: 1.0075
+    m, s, k, nj = joint_spacing_m(c, n, a, np.array([0, 0, 1.0]), max_offset_m=0.05)
+    assert nj == 3 and k == 2
+    assert m == pytest.approx(1.0, abs=1e-9)
+    assert s == pytest.approx(np.std([1.0075, 0.9925], ddof=1), rel=1e-6)
+    assert np.isnan(joint_spacing_m(c[:1], n[:1], a[:1], n[0])[0])

@@ -82,3 +82,29 @@ def test_find_sets_no_structure():
     assert len(find_sets(v).means) == 0
     assert len(find_sets(np.full((5, 3), np.nan)).means) == 0
     assert np.all(assign_sets(v, np.empty((0, 3)), assign_max_deg=10) == -1)
+
+
+def test_find_sets_weighted_plane_poles():
+    # few plane poles: two sets of 6 planes each (scatter 6 deg) plus 3 random planes;
+    # a heavy single pole outweighs many light ones in the share
+    rng = np.random.default_rng(1)
+    a = _scatter(rng, 6, 20, 310, 6.0)
+    b = _scatter(rng, 6, 80, 140, 6.0)
+    r = rng.normal(size=(3, 3))
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    v = np.concatenate([a, b, r])
+    w = np.ones(len(v))
+    model = find_sets(
+        v, kde_cone_deg=9, peak_separation_deg=20, min_set_share=0.1, assign_max_deg=30, weights=w
+    )
+    assert len(model.means) == 2
+    for d, dd in ((20, 310), (80, 140)):
+        assert axial_angle_deg(model.means, dip_dipdir2normal(d, dd)).min() < 5
+    w2 = w.copy()
+    w2[6:12] = 0.01  # the steep set's planes are specks (random poles: share 0.11 each)
+    m2 = find_sets(
+        v, kde_cone_deg=9, peak_separation_deg=20, min_set_share=0.15, assign_max_deg=30, weights=w2
+    )
+    assert len(m2.means) == 1
+    with pytest.raises(ValueError, match="weights"):
+        find_sets(v, weights=w[:3])

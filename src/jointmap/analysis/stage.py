@@ -27,7 +27,7 @@ from jointmap.analysis.kinematics import kinematic_analysis
 from jointmap.analysis.wedge import WedgeResult, wedge_table
 from jointmap.io import read_provenance, read_table, write_table
 from jointmap.params.orientation import dip_dipdir2normal
-from jointmap.params.spacing import set_positions_m
+from jointmap.params.spacing import joint_positions_m
 from jointmap.segment.pipeline import PLANE_COLUMNS, set_table
 
 logger = logging.getLogger(__name__)
@@ -122,7 +122,13 @@ def spacing_table(planes: pd.DataFrame, sets: pd.DataFrame, *, min_gap_m: float)
         sel = planes[planes["set_id"] == s["set_id"]]
         cen = sel[["centroid_x", "centroid_y", "centroid_z"]].to_numpy(float)
         normal = dip_dipdir2normal(np.array([s["dip"]]), np.array([s["dip_direction"]]))[0]
-        pos = set_positions_m(cen - cen.mean(axis=0), normal, min_gap_m=min_gap_m)
+        pos = joint_positions_m(
+            cen - cen.mean(axis=0),
+            sel[["nx", "ny", "nz"]].to_numpy(float),
+            sel["area_m2"].to_numpy(float),
+            normal,
+            max_offset_m=min_gap_m,
+        )
         if len(pos) == 0:
             continue
         pos = pos - pos[0]

@@ -7,7 +7,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["set_positions_m", "set_spacing_m", "rqd_priest_hudson"]
+__all__ = [
+    "joint_positions_m",
+    "set_positions_m",
+    "set_spacing_m",
+    "joint_groups",
+    "joint_spacing_m",
+    "rqd_priest_hudson",
+]
 
 
 def set_positions_m(
@@ -59,6 +66,118 @@ def set_spacing_m(
         return float("nan"), float("nan"), 0
     std = float(np.std(gaps, ddof=1)) if len(gaps) > 1 else float("nan")
     return float(gaps.mean()), std, int(len(gaps))
+
+
+def joint_groups(
+    centroids_m: np.ndarray,
+    normals: np.ndarray,
+    *,
+    max_angle_deg: float = 8.0,
+    max_offset_m: float = 0.05,
+    tilt_deg: float = 1.5,
+) -> np.ndarray:
+    """Group the planes of one set into joints: coplanar exposures of one discontinuity.
+
+    Two planes are one joint when their normals differ by at most ``max_angle_deg`` and
+    their centroids are coplanar: |n_ab . (c_b - c_a)| <= max(``max_offset_m``,
+    |c_b - c_a| sin(``tilt_deg``)), with n_ab the mean of the two normals (waviness tilts
+    each exposure by a few degrees, so the tolerance grows with their distance). The
+    relation is closed transitively (single linkage), so that pieces of one joint separated
+    by other blocks or persistence gaps are counted once, as a geologist counts joints
+    along a scanline.
+
+    Returns
+    -------
+    (P,) int64 ndarray
+        Joint index per plane, 0..J-1.
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    c = np.asarray(centroids_m, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    p = len(c)
+    if p == 0:
+        return np.zeros(0, np.int64)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    dots = n @ n.T
+    cos_ok = np.abs(dots) >= np.cos(np.radians(max_angle_deg))
+    sgn = np.where(dots < 0, -1.0, 1.0)
+    nab = n[:, None, :] + sgn[:, :, None] * n[None, :, :]
+    nab /= np.maximum(np.linalg.norm(nab, axis=2, keepdims=True), 1e-12)
+    dc = c[None, :, :] - c[:, None, :]
+    off = np.abs(np.einsum("ijk,ijk->ij", nab, dc))
+    tol = np.maximum(max_offset_m, np.linalg.norm(dc, axis=2) * np.sin(np.radians(tilt_deg)))
+    link = cos_ok & (off <= tol)
+    _, lab = connected_components(link, directed=False)
+    return lab.astype(np.int64)
+
+
+def joint_spacing_m(
+    centroids_m: np.ndarray,
+    normals: np.ndarray,
+    areas_m2: np.ndarray,
+    set_normal: np.ndarray,
+    *,
+    max_angle_deg: float = 8.0,
+    max_offset_m: float = 0.05,
+    tilt_deg: float = 1.5,
+) -> tuple[float, float, int, int]:
+    """Normal spacing of a set's joints (Liu et al. 2026, Table 2), joint by joint.
+
+    Planes are grouped into joints (:func:`joint_groups`); a joint's position is the
+    area-weighted mean of m . c over its planes (m: the set's mean unit normal, c: plane
+    centroids); spacing = differences of the sorted joint positions. This is the
+    definition of the synthetic truth (``jointmap.synth.truth``), restricted to the joints
+    the scan saw.
+
+    Returns
+    -------
+    mean_m, std_m : float
+        NaN with fewer than two joints (std NaN with fewer than two gaps).
+    n_gaps, n_joints : int
+    """
+    pos = joint_positions_m(
+        centroids_m,
+        normals,
+        areas_m2,
+        set_normal,
+        max_angle_deg=max_angle_deg,
+        max_offset_m=max_offset_m,
+        tilt_deg=tilt_deg,
+    )
+    nj = len(pos)
+    gaps = np.diff(pos)
+    if len(gaps) == 0:
+        return float("nan"), float("nan"), 0, nj
+    std = float(np.std(gaps, ddof=1)) if len(gaps) > 1 else float("nan")
+    return float(gaps.mean()), std, int(len(gaps)), nj
+
+
+def joint_positions_m(
+    centroids_m: np.ndarray,
+    normals: np.ndarray,
+    areas_m2: np.ndarray,
+    set_normal: np.ndarray,
+    *,
+    max_angle_deg: float = 8.0,
+    max_offset_m: float = 0.05,
+    tilt_deg: float = 1.5,
+) -> np.ndarray:
+    """Sorted joint positions along the set normal (m): planes grouped by
+    :func:`joint_groups`, each joint at the area-weighted mean of m . c of its planes."""
+    c = np.asarray(centroids_m, dtype=np.float64).reshape(-1, 3)
+    if len(c) == 0:
+        return np.zeros(0)
+    m = np.asarray(set_normal, dtype=np.float64)
+    m = m / np.linalg.norm(m)
+    a = np.asarray(areas_m2, dtype=np.float64).ravel()
+    a = np.where(np.isfinite(a) & (a > 0), a, 1e-6)
+    lab = joint_groups(
+        c, normals, max_angle_deg=max_angle_deg, max_offset_m=max_offset_m, tilt_deg=tilt_deg
+    )
+    nj = int(lab.max()) + 1
+    t = c @ m
+    return np.sort(np.bincount(lab, a * t, nj) / np.bincount(lab, a, nj))
 
 
 def rqd_priest_hudson(frequency_per_m: np.ndarray) -> np.ndarray:

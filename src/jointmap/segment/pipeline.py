@@ -11,13 +11,20 @@ Method (improving on Liu et al. 2026, Sec. 2.3.2):
    its voxel, which carries results back to all points.
 2. PCA normals, curvature and planarity over k nearest working points, k from
    ``normal_radius_spacings``.
-3. Sets: density peaks of the axial normals of planar points (automatic count).
-4. Planes: per set, connected exposures on the k-NN graph (edges need parallel local
-   normals and small tangent-plane offset), MSAC then least squares, a noise-adaptive
-   band (band_sigma x robust sigma of the residuals), region growth into edge points,
-   merging of touching coplanar exposures, and carry-back to all points by a plane
-   distance test; fragments under ``min_plane_points`` are dropped.
-5. Parameters per plane and per set (module :mod:`jointmap.params`).
+3. Exposures: connected components of the planar working points on the k-NN graph
+   (edges need parallel local normals and a small tangent-plane offset), found without
+   any set labels, so that recall does not depend on set detection.
+4. Planes: inside each exposure, planes are extracted one after another (MSAC, then
+   least squares on the points inside a band that adapts to the plane's own scatter,
+   counting only points whose local normal is within ``plane_normal_max_deg``); the
+   inliers of each plane are split into connected exposures (one plane per exposure);
+   region growth into edge points, merging of touching coplanar exposures, carry-back to
+   all points by a plane distance test; fragments under ``min_plane_points`` and the
+   scanned ground (near-horizontal planes at the cloud's base) are dropped.
+5. Sets: density peaks of the plane poles (weighted by sqrt(point count)), planes
+   assigned to the nearest set mean within ``plane_assign_max_deg``.
+6. Parameters per plane and per set (module :mod:`jointmap.params`); set spacing counts
+   coplanar planes of a set as one joint (:func:`jointmap.params.spacing.joint_spacing_m`).
 """
 
 from __future__ import annotations
@@ -29,12 +36,14 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import pandas as pd
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from jointmap.params.aperture import pair_apertures_m
 from jointmap.params.fisher import fisher_stats
 from jointmap.params.orientation import dip_dipdir2normal, normal2dip_dipdir
 from jointmap.params.roughness import jrc_from_z2, local_rms_m, plane_z2
-from jointmap.params.spacing import rqd_priest_hudson, set_spacing_m
+from jointmap.params.spacing import joint_spacing_m, rqd_priest_hudson
 from jointmap.params.trace import (
     face_trace_length_m,
     footprint_area_m2,
@@ -115,14 +124,32 @@ class SegmentConfig:
     curvature_max : float
         A working point is planar if its change of curvature is below
         max(curvature_max, 2 x median curvature) (noise adaptive), capped at 0.1.
-    kde_cone_deg, peak_separation_deg, min_set_share, assign_max_deg, max_sets :
-        Set detection, see :func:`jointmap.segment.sets.find_sets`.
+    kde_cone_deg, peak_separation_deg, min_set_share, max_sets :
+        Point-normal set detection (baselines), see :func:`jointmap.segment.sets.find_sets`.
+    assign_max_deg : float
+        Point-normal set assignment radius (baselines).
+    plane_normal_max_deg : float
+        A working point joins a plane only if its local normal is within this angle of the
+        plane's normal (fit and growth); neighbouring facets of one set that differ by
+        more stay apart.
     unset_planes : bool
-        Also form planes from planar points of no set (random joints), set_id -1.
+        Keep planes whose normal is near no set mean (random joints), set_id -1.
+    plane_kde_cone_deg, plane_peak_separation_deg, plane_min_set_share : float
+        Set detection on the poles of the segmented planes, each weighted by the square
+        root of its point count (one pole per discontinuity, as on a field stereonet, but
+        large exposures count more than specks).
+    plane_assign_max_deg : float
+        A plane belongs to the nearest set mean within this angle, else set_id -1.
+    max_planes_per_exposure : int
+        Most planes extracted one after another (MSAC on the rest) from one connected
+        exposure; extraction also stops after three rounds that yield no plane.
     edge_angle_deg : float
         Largest angle between local normals of two connected points.
     connect_spacings : float
         Longest graph edge / voxel edge.
+    part_connect_spacings : float
+        Longest edge / voxel edge when the inliers of a fitted plane are split into
+        connected exposures (one plane per exposure, DESIGN.md).
     ransac_distance_m : float or None
         MSAC inlier distance; None: max(3 sigma_w, 0.25 s), sigma_w the median local
         scatter of planar working points.
@@ -139,12 +166,25 @@ class SegmentConfig:
         parallel planes; None: max(3 sigma_full, 2 s).
     min_plane_points : int
         Planes with fewer input points are dropped.
+    ground_max_dip_deg, ground_band_m : float
+        The scanned ground (bench, toe platform): planes dipping at most
+        ``ground_max_dip_deg`` whose centroid lies within ``ground_band_m`` of the cloud's
+        1st-percentile elevation are not discontinuities and are dropped (0 disables).
+        Applied only to clouds that rise at least 10 x ``ground_band_m`` above that level
+        (a slope, not a small patch).
     min_points : int
         Clouds (or ROI unions) with fewer valid points give an empty, flagged result.
     roughness_step_spacings : float
         Profile sampling interval for Z2 / s (Z2 and hence JRC depend on it).
     roughness_window_m : float
         Profile window length (Barton's 100 mm), metres.
+    roughness_max_step_m : float
+        JRC is reported only where the profile step is at most this (metres); coarser
+        sampling cannot see the asperities that set JRC (Tse & Cruden calibrated Z2 at
+        1.27 mm), so ``jrc`` is NaN there (``z2`` at the cloud's own step is kept).
+    roughness_hurst : float
+        Hurst exponent H of the self-affine scale correction of Z2 from the profile step
+        dx to 1.27 mm: Z2(1.27 mm) = Z2(dx) (dx / 1.27 mm)^(1 - H) (rock joints: H ~ 0.7).
     area_cell_spacings : float
         Raster cell for the exposed area / s.
     aperture_max_m, aperture_angle_deg : float
@@ -155,17 +195,24 @@ class SegmentConfig:
     """
 
     voxel_spacings: float = 2.0
-    max_working_points: int = 1_500_000
+    max_working_points: int = 800_000
     normal_radius_spacings: float = 6.0
     curvature_max: float = 0.02
     kde_cone_deg: float = 4.0
     peak_separation_deg: float = 12.0
     min_set_share: float = 0.02
     assign_max_deg: float = 20.0
+    plane_normal_max_deg: float = 12.0
     max_sets: int = 12
     unset_planes: bool = True
+    plane_kde_cone_deg: float = 9.0
+    plane_peak_separation_deg: float = 20.0
+    plane_min_set_share: float = 0.04
+    plane_assign_max_deg: float = 30.0
+    max_planes_per_exposure: int = 10000
     edge_angle_deg: float = 10.0
     connect_spacings: float = 2.5
+    part_connect_spacings: float = 2.5
     ransac_distance_m: float | None = None
     ransac_trials: int = 200
     band_sigma: float = 3.0
@@ -173,9 +220,13 @@ class SegmentConfig:
     merge_angle_deg: float = 8.0
     merge_distance_m: float | None = None
     min_plane_points: int = 200
+    ground_max_dip_deg: float = 5.0
+    ground_band_m: float = 0.5
     min_points: int = 500
     roughness_step_spacings: float = 2.0
     roughness_window_m: float = 0.1
+    roughness_max_step_m: float = 0.005
+    roughness_hurst: float = 0.7
     area_cell_spacings: float = 2.5
     aperture_max_m: float = 0.03
     aperture_angle_deg: float = 3.0
@@ -293,6 +344,94 @@ class _UnionFind:
         ra, rb = self.find(a), self.find(b)
         if ra != rb:
             self.p[max(ra, rb)] = min(ra, rb)
+
+
+def _extract_plane(w, normals, rest, *, thr, band_max, cos_agree, cfg, rng):
+    """Dominant plane of the working points ``rest``: MSAC, then least squares on points
+    within a band that adapts to the plane's own scatter (waviness, noise).
+
+    The band is ``band_sigma`` x 1.4826 MAD of the residuals of the points inside a window
+    of twice the current band whose local normal agrees with the plane, so that points of
+    other surfaces in the exposure do not inflate it. Returns (normal, d, band, inlier
+    indices) or None.
+    """
+    q = w[rest]
+    fit = fit_plane_msac(q, threshold_m=thr, n_trials=cfg.ransac_trials, rng=rng)
+    if fit is None:
+        return None
+    nrm, dd = fit.normal, fit.d
+    nq = normals[rest]
+    band = thr
+    for _ in range(6):
+        res = np.abs(q @ nrm + dd)
+        agree = ~(np.abs(np.nan_to_num(nq) @ nrm) < cos_agree)
+        win = agree & (res <= 2.0 * band)
+        if win.sum() < 3:
+            break
+        new = float(np.clip(cfg.band_sigma * 1.4826 * np.median(res[win]), thr, band_max))
+        f2 = fit_plane_lsq(q[agree & (res <= new)])
+        if f2 is None:
+            break
+        nrm, dd = f2.normal, f2.d
+        if abs(new - band) < 0.02 * band:
+            band = new
+            break
+        band = new
+    res = np.abs(q @ nrm + dd)
+    agree = ~(np.abs(np.nan_to_num(nq) @ nrm) < cos_agree)
+    inl = rest[agree & (res <= band)]
+    if len(inl) < 3:
+        return None
+    return nrm, float(dd), band, inl
+
+
+def _connected_parts(idx, knn_idx, knn_dist, radius_m, m):
+    """Split working points ``idx`` into connected parts of the k-NN graph (edges <= radius)."""
+    if len(idx) == 0:
+        return []
+    loc = np.full(m, -1, np.int64)
+    loc[idx] = np.arange(len(idx))
+    nb = knn_idx[idx, 1:]
+    ok = (loc[nb] >= 0) & (knn_dist[idx, 1:] <= radius_m)
+    r = np.repeat(np.arange(len(idx)), nb.shape[1])[ok.ravel()]
+    c = loc[nb][ok]
+    g = coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(len(idx), len(idx)))
+    nc, lab = connected_components(g, directed=False)
+    if nc == 1:
+        return [idx]
+    o = np.argsort(lab, kind="stable")
+    cuts = np.flatnonzero(np.diff(lab[o])) + 1
+    return [idx[part] for part in np.split(o, cuts)]
+
+
+def plane_level_sets(normals: np.ndarray, counts: np.ndarray, cfg: SegmentConfig) -> np.ndarray:
+    """Sets of planes: density peaks of the plane poles, each weighted by sqrt(point count).
+
+    Returns
+    -------
+    (P,) int64 ndarray
+        Set per plane (0 = largest set), -1 none.
+    """
+    normals = np.asarray(normals, float)
+    out = np.full(len(normals), -1, np.int64)
+    ok = np.isfinite(normals[:, 0]) if len(normals) else np.zeros(0, bool)
+    if not ok.any():
+        return out
+    model = find_sets(
+        normals[ok],
+        kde_cone_deg=cfg.plane_kde_cone_deg,
+        peak_separation_deg=cfg.plane_peak_separation_deg,
+        min_set_share=cfg.plane_min_set_share,
+        assign_max_deg=cfg.plane_assign_max_deg,
+        max_sets=cfg.max_sets,
+        rng=cfg.seed,
+        weights=np.sqrt(np.asarray(counts, float)[ok]),
+    )
+    if len(model.means):
+        out[ok] = assign_sets(
+            normals[ok], model.means, assign_max_deg=cfg.plane_assign_max_deg
+        ).astype(np.int64)
+    return out
 
 
 def segment_cloud(
@@ -458,29 +597,12 @@ def segment_cloud(
         )
     sigma_w = float(np.nanmedian(geo.sigma_m[planar]))
     flags["sigma_working_m"] = sigma_w
-    # ---- 3. sets ---------------------------------------------------------------------
-    model = find_sets(
-        geo.normals[planar],
-        kde_cone_deg=cfg.kde_cone_deg,
-        peak_separation_deg=cfg.peak_separation_deg,
-        min_set_share=cfg.min_set_share,
-        assign_max_deg=cfg.assign_max_deg,
-        max_sets=cfg.max_sets,
-        rng=cfg.seed,
-    )
-    n_sets = len(model.means)
-    if n_sets == 0:
-        flags["reasons"].append("no_sets")
-        warn.append("no orientation set found among the planar points")
-        if not cfg.unset_planes:
-            return finish()
-    set_w = assign_sets(geo.normals, model.means, assign_max_deg=cfg.assign_max_deg)
-    # ---- 4. planes on the working set ------------------------------------------------
+    # ---- 3. exposures on the working set (set-agnostic) -------------------------------
+    # Planes are found without set labels, so recall does not depend on set detection;
+    # sets are found afterwards on the planes' normals (step 5).
     r_conn = cfg.connect_spacings * s_w
     offset = max(4.0 * sigma_w, 0.25 * s_w)
-    glab = np.where(planar, set_w.astype(np.int64), -2)
-    if not cfg.unset_planes:
-        glab[glab == -1] = -2
+    glab = np.where(planar, 0, -2).astype(np.int64)
     comp = connected_exposures(
         w,
         geo.normals,
@@ -507,41 +629,53 @@ def segment_cloud(
         min_work,
         thr,
     )
+    # ---- 4. planes: sequential robust extraction inside each exposure ------------------
     rng = np.random.default_rng(cfg.seed)
     order = np.argsort(comp, kind="stable")
     cs = comp[order]
     starts = np.searchsorted(cs, big)
     ends = np.searchsorted(cs, big, side="right")
     wl = np.full(len(w), -1, np.int64)
-    pn, pd_, pband, pset = [], [], [], []
+    pn, pd_, pband = [], [], []
+    cos_agree = np.cos(np.radians(cfg.plane_normal_max_deg))
+    r_part = cfg.part_connect_spacings * s_w
     for j in range(len(big)):
         if j and j % 200 == 0:
             logger.info("fitting exposure %d / %d", j, len(big))
-        idx = order[starts[j] : ends[j]]
-        q = w[idx]
-        fit = fit_plane_msac(q, threshold_m=thr, n_trials=cfg.ransac_trials, rng=rng)
-        if fit is None:
-            continue
-        nrm, dd = fit.normal, fit.d
-        band = thr
-        for _ in range(3):
-            res = np.abs(q @ nrm + dd)
-            band = float(np.clip(cfg.band_sigma * 1.4826 * np.median(res), thr, band_max))
-            f2 = fit_plane_lsq(q[res <= band])
-            if f2 is None:
+        rest = order[starts[j] : ends[j]]
+        misses = 0
+        for _ in range(cfg.max_planes_per_exposure):
+            if len(rest) < min_work or misses >= 3:
                 break
-            nrm, dd = f2.normal, f2.d
-        inl = np.abs(q @ nrm + dd) <= band
-        if inl.sum() < min_work:
-            continue
-        wl[idx[inl]] = len(pn)
-        pn.append(nrm)
-        pd_.append(dd)
-        pband.append(band)
-        pset.append(int(glab[idx[0]]))
+            got = _extract_plane(
+                w,
+                geo.normals,
+                rest,
+                thr=thr,
+                band_max=band_max,
+                cos_agree=cos_agree,
+                cfg=cfg,
+                rng=rng,
+            )
+            if got is None:
+                misses += 1
+                continue
+            nrm, dd, band, inl = got
+            parts = _connected_parts(inl, geo.knn_idx, geo.knn_dist_m, r_part, len(w))
+            n_new = 0
+            for part in parts:
+                if len(part) < min_work:
+                    continue
+                wl[part] = len(pn)
+                pn.append(nrm)
+                pd_.append(dd)
+                pband.append(band)
+                n_new += 1
+            misses = 0 if n_new else misses + 1
+            rest = np.setdiff1d(rest, inl, assume_unique=True)
     if not pn:
         return fail("no_planes", "no planar exposure large enough was found")
-    pn, pd_, pband, pset = np.array(pn), np.array(pd_), np.array(pband), np.array(pset)
+    pn, pd_, pband = np.array(pn), np.array(pd_), np.array(pband)
     nrm_planar = np.where(planar[:, None], geo.normals, np.nan)
     n_iter = int(np.ceil(cfg.normal_radius_spacings * sp / s_w)) + 2
     wl = grow_labels(
@@ -555,7 +689,7 @@ def segment_cloud(
         radius_m=r_conn,
         n_iter=n_iter,
         normals=nrm_planar,
-        max_angle_deg=cfg.assign_max_deg,
+        max_angle_deg=cfg.plane_normal_max_deg,
     )
     # ---- merge touching coplanar exposures --------------------------------------------
     n_pl = len(pn)
@@ -586,13 +720,9 @@ def segment_cloud(
     root = np.array([uf.find(i) for i in range(n_pl)])
     _, remap = np.unique(root, return_inverse=True)
     remap = remap.ravel()
-    keep_set = np.zeros(remap.max() + 1, np.int64)
-    # set of a merged plane: that of its largest part
-    for i in np.argsort(cntp):
-        keep_set[remap[i]] = pset[i]
-    pset = keep_set
     wl = np.where(wl >= 0, remap[np.maximum(wl, 0)], -1)
-    n_pl = len(pset)
+    n_pl = int(remap.max()) + 1
+    pband = np.array([pband[remap == i].max() for i in range(n_pl)])
     pn, pd_, cen, rms, cntp = moments_fit(w, wl, n_pl)
     flags["n_merged"] = n_merged
     logger.info("merged %d touching coplanar pairs -> %d planes", n_merged, n_pl)
@@ -625,20 +755,40 @@ def segment_cloud(
         pn2, pd2, cen, rms, cntp = moments_fit(p, lab, n_pl)
         good = np.isfinite(pn2[:, 0])
         pn[good], pd_[good] = pn2[good], pd2[good]
-    # ---- drop fragments, renumber ------------------------------------------------------
+    # ---- drop fragments and the scanned ground, renumber -------------------------------
     cntp = np.bincount(lab[lab >= 0], minlength=n_pl)
     keep = (cntp >= cfg.min_plane_points) & np.isfinite(pn2[:, 0])
+    z_low, z_high = np.percentile(p[:: max(1, len(p) // 1_000_000), 2], [1.0, 99.0])
+    if cfg.ground_max_dip_deg > 0 and z_high - z_low >= 10.0 * cfg.ground_band_m:
+        ground = (
+            keep
+            & (np.abs(np.nan_to_num(pn2[:, 2])) >= np.cos(np.radians(cfg.ground_max_dip_deg)))
+            & (cen[:, 2] <= z_low + cfg.ground_band_m)
+        )
+        flags["n_ground_planes"] = int(ground.sum())
+        keep &= ~ground
     if not keep.any():
         return fail(
             "no_planes", f"no plane with at least min_plane_points={cfg.min_plane_points} points"
         )
     kept = np.flatnonzero(keep)
-    kept = kept[np.lexsort((-cntp[kept], np.where(pset[kept] < 0, 10**6, pset[kept])))]
     new_id = np.full(n_pl, -1, np.int64)
     new_id[kept] = np.arange(len(kept))
     lab = np.where(lab >= 0, new_id[np.maximum(lab, 0)], -1)
     pn, pd_, cen, rms, cntp = moments_fit(p, lab, len(kept))
-    psets = pset[kept]
+    # ---- 5. sets from the planes' poles ------------------------------------------------
+    psets = plane_level_sets(pn, cntp, cfg)
+    flags["n_sets"] = int(psets.max()) + 1 if len(psets) and psets.max() >= 0 else 0
+    if flags["n_sets"] == 0:
+        flags["reasons"].append("no_sets")
+        warn.append("no orientation set found among the plane normals")
+    # planes sorted by set (unset last), then by size
+    srt = np.lexsort((-cntp, np.where(psets < 0, 10**6, psets)))
+    re = np.empty(len(srt), np.int64)
+    re[srt] = np.arange(len(srt))
+    lab = np.where(lab >= 0, re[np.maximum(lab, 0)], -1)
+    pn, pd_, cen, rms, cntp = pn[srt], pd_[srt], cen[srt], rms[srt], cntp[srt]
+    psets = psets[srt]
     band_f = band_f[kept]
     plane_id[act] = lab.astype(np.int32)
     set_id[act] = np.where(lab >= 0, psets[np.maximum(lab, 0)], -1).astype(np.int16)
@@ -650,7 +800,7 @@ def segment_cloud(
         len(p),
         100.0 * (lab >= 0).sum() / len(p),
     )
-    # ---- 5. per-plane parameters ----------------------------------------------------------
+    # ---- 6. per-plane parameters ----------------------------------------------------------
     planes = _plane_table(p, lab, pn, pd_, cen, rms, cntp, psets, roi_id[act], origin, sp, cfg)
     merge_dist = (
         max(2.0 * float(np.median(band_f)), 2.0 * sp)
@@ -658,7 +808,7 @@ def segment_cloud(
         else cfg.merge_distance_m
     )
     flags["merge_distance_m"] = float(merge_dist)
-    sets = set_table(planes, min_gap_m=merge_dist)
+    sets = set_table(planes, min_gap_m=merge_dist, joint_angle_deg=cfg.merge_angle_deg)
     flags["total_frequency_per_m"] = (
         float(np.nansum(sets["frequency_per_m"])) if len(sets) else float("nan")
     )
@@ -735,7 +885,7 @@ def _plane_table(p, lab, pn, pd_, cen, rms, cntp, psets, roi_act, origin, sp, cf
             "centroid_z": cen[:, 2] + origin[2],
             "rms_m": rms,
             **cols,
-            "jrc": jrc_from_z2(cols["z2"]),
+            "jrc": _jrc_scaled(cols["z2"], cfg.roughness_step_spacings * sp, cfg),
             "aperture_mm": ap * 1000.0,
             "flag_small": cntp < 2 * cfg.min_plane_points,
             "flag_curved": curved,
@@ -745,12 +895,25 @@ def _plane_table(p, lab, pn, pd_, cen, rms, cntp, psets, roi_act, origin, sp, cf
     return df.astype(PLANE_COLUMNS)[list(PLANE_COLUMNS)]
 
 
-def set_table(planes: pd.DataFrame, *, min_gap_m: float) -> pd.DataFrame:
+def _jrc_scaled(z2: np.ndarray, dx_m: float, cfg: SegmentConfig) -> np.ndarray:
+    """JRC (Tse & Cruden 1979) from Z2 measured at step ``dx_m``, scale-corrected to the
+    1.27 mm calibration interval; NaN where the step exceeds ``roughness_max_step_m``."""
+    z2 = np.asarray(z2, float)
+    if not dx_m <= cfg.roughness_max_step_m:
+        return np.full(z2.shape, np.nan)
+    scale = max(dx_m / 1.27e-3, 1.0) ** (1.0 - cfg.roughness_hurst)
+    return jrc_from_z2(z2 * scale)
+
+
+def set_table(
+    planes: pd.DataFrame, *, min_gap_m: float, joint_angle_deg: float = 8.0
+) -> pd.DataFrame:
     """Per-set statistics from a plane table (DESIGN.md sets.parquet + frequency, RQD).
 
     Fisher mean, K and alpha95 of the set's plane normals (Fisher 1953); spacing = mean
-    normal distance between adjacent planes (:func:`jointmap.params.spacing.set_spacing_m`,
-    positions closer than ``min_gap_m`` are one discontinuity); frequency = 1 / spacing;
+    normal distance between adjacent joints (:func:`jointmap.params.spacing.joint_spacing_m`:
+    planes within ``joint_angle_deg`` and ``min_gap_m`` of each other's plane are one joint,
+    whose position is the area-weighted mean over its planes); frequency = 1 / spacing;
     ``rqd_pct`` from the total frequency of all sets (Priest & Hudson 1976), the same on
     every row.
     """
@@ -763,7 +926,14 @@ def set_table(planes: pd.DataFrame, *, min_gap_m: float) -> pd.DataFrame:
         mean = fs.mean_normal
         cen = sel[["centroid_x", "centroid_y", "centroid_z"]].to_numpy()
         cen = cen - cen.mean(axis=0)
-        sm, sd, _ = set_spacing_m(cen, mean, min_gap_m=min_gap_m)
+        sm, sd, _, _ = joint_spacing_m(
+            cen,
+            nrm,
+            sel["area_m2"].to_numpy(),
+            mean,
+            max_angle_deg=joint_angle_deg,
+            max_offset_m=min_gap_m,
+        )
         dip, dd = normal2dip_dipdir(mean)
         rows.append(
             {

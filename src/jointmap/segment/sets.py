@@ -68,6 +68,7 @@ def find_sets(
     max_sets: int = 12,
     max_samples: int = 150_000,
     rng: np.random.Generator | int | None = 0,
+    weights: np.ndarray | None = None,
 ) -> SetModel:
     """Find orientation sets as density peaks of axial normals (number found automatically).
 
@@ -91,6 +92,10 @@ def find_sets(
         Random subsample used for the density (speed).
     rng : Generator or int, optional
         Seed of the subsample.
+    weights : (M,) ndarray, optional
+        Non-negative weight of each normal (e.g. of each plane's pole: sqrt of its point
+        count); densities, shares and the mean shift are then weighted sums. With weights
+        no subsample is drawn (meant for plane poles, a few thousand at most).
 
     Returns
     -------
@@ -119,20 +124,39 @@ def find_sets(
         raise ValueError(f"normals must have shape (M, 3), got {n.shape}")
     if not 0 < min_set_share < 1:
         raise ValueError(f"min_set_share must be in (0, 1), got {min_set_share}")
-    n = n[np.isfinite(n).all(axis=1)]
+    wt = None
+    if weights is not None:
+        wt = np.asarray(weights, dtype=np.float64).ravel()
+        if wt.shape[0] != n.shape[0]:
+            raise ValueError(f"weights must have shape ({n.shape[0]},), got {wt.shape}")
+    fin = np.isfinite(n).all(axis=1)
+    if wt is not None:
+        fin &= np.isfinite(wt) & (wt > 0)
+        wt = wt[fin]
+    n = n[fin]
     empty = SetModel(np.empty((0, 3)), np.empty(0), np.empty(0))
-    if len(n) < 10:
+    min_n = 1 if wt is not None else 10
+    if len(n) < min_n:
         logger.info("find_sets: %d valid normals, no sets", len(n))
         return empty
     rng = np.random.default_rng(rng)
-    if len(n) > max_samples:
+    if wt is None and len(n) > max_samples:
         n = n[rng.choice(len(n), max_samples, replace=False)]
     n = n / np.linalg.norm(n, axis=1, keepdims=True)
     m = len(n)
+    wt = np.ones(m) if wt is None else wt / wt.sum() * m
     dbl = np.concatenate([n, -n])
+    w2 = np.concatenate([wt, wt])
     tree = cKDTree(dbl)
+    uniform = bool(np.all(wt == 1.0))
+
+    def wcount(pts: np.ndarray, r: float) -> np.ndarray:
+        if uniform:
+            return np.asarray(tree.query_ball_point(pts, r, return_length=True), float)
+        return np.array([w2[j].sum() for j in tree.query_ball_point(pts, r)])
+
     grid = _fibonacci_hemisphere(kde_cone_deg / 2.0)
-    dens = tree.query_ball_point(grid, _chord(kde_cone_deg), return_length=True) / m
+    dens = wcount(grid, _chord(kde_cone_deg)) / m
     # Local maxima over the doubled grid (so the horizon does not cut a neighbourhood).
     gtree = cKDTree(np.concatenate([grid, -grid]))
     dens2 = np.concatenate([dens, dens])
@@ -146,9 +170,10 @@ def find_sets(
     for c in cand:
         mode = grid[c]
         for _ in range(30):
-            sel = dbl[tree.query_ball_point(mode, ms_r)]
-            if len(sel) < 3:
+            j = tree.query_ball_point(mode, ms_r)
+            if len(j) < 3:
                 break
+            sel = dbl[j] * np.sqrt(w2[j])[:, None]
             new = _axial_mean(sel)
             new = new if new @ mode >= 0 else -new
             moved = np.degrees(np.arccos(np.clip(new @ mode, -1, 1)))
@@ -166,8 +191,8 @@ def find_sets(
     means = np.array(modes)
     cos_max = np.cos(np.radians(assign_max_deg))
     lab = _nearest(n, means, cos_max)
-    share = np.bincount(lab[lab >= 0], minlength=len(means)) / m
-    pk = tree.query_ball_point(means, _chord(kde_cone_deg), return_length=True) / m
+    share = np.bincount(lab[lab >= 0], weights=wt[lab >= 0], minlength=len(means)) / m
+    pk = wcount(means, _chord(kde_cone_deg)) / m
     keep = share >= min_set_share
     means, share, pk = means[keep], share[keep], pk[keep]
     order = np.argsort(-share)[:max_sets]

@@ -1,0 +1,455 @@
+"""Segmentation + parameter accuracy and speed on the project's synthetic sites.
+
+Sites come from :func:`jointmap.synth.generate_site` and are cached under
+``benchmarks/_sites/`` (gitignored), keyed by scenario, size, seed and a hash of the
+generator's source, so a changed generator regenerates them. Each (site, method) run is a
+fresh subprocess (clean timing and peak RSS): read the cloud, flag outliers with
+:func:`jointmap.ingest.flag_outliers` and drop them (as the segment stage drops the ingest
+flags), segment (+ per-plane and per-set parameters), evaluate against the truth with
+:func:`jointmap.evaluate.evaluate_segmentation`. Timed: segmentation + parameters only
+(``segment_cloud`` / ``segment_with``), not reading, outlier flagging or evaluation.
+
+Usage::
+
+    python benchmarks/segmentation.py --quick   # 3 scenarios x 1 seed, 300 k points, ours
+    python benchmarks/segmentation.py --full    # 3 x 3 at 1 M + baselines + scaling + robustness
+    python benchmarks/segmentation.py --scenarios limestone_blocky --seeds 1 2 --n-points 500000
+
+Tables are printed (markdown) and written to ``benchmarks/results/segmentation.md``
+(``--quick``: ``segmentation_quick.md``), with the command line, date and machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent
+SITES = ROOT / "_sites"
+RESULTS = ROOT / "results"
+SCENARIOS = ("limestone_blocky", "sandstone_bedded", "granite_steep")
+BASELINES = ("ransac", "region_growing", "dbscan_ransac", "open3d_patches", "cloudcompare")
+TARGETS = {
+    "recall": (">=", 0.95),
+    "precision": (">=", 0.90),
+    "mean_iou": (">=", 0.95),
+    "dip_rmse_deg": ("<=", 0.5),
+    "dip_direction_rmse_deg": ("<=", 1.0),
+    "spacing_rel_error": ("<=", 0.03),
+    "trace_length_rel_error": ("<=", 0.05),
+    "jrc_rmse": ("<=", 2.0),
+    "aperture_rmse_mm": ("<=", 1.0),
+}
+
+
+# ---------------------------------------------------------------------------- sites
+# The generator modules that shape the cloud and its truth (image-side modules excluded).
+CLOUD_MODULES = (
+    "_kernels.py",
+    "generate.py",
+    "model.py",
+    "orient.py",
+    "roughness.py",
+    "scanner.py",
+    "scenarios.py",
+    "truth.py",
+)
+REUSE_ANY = False
+USE_CACHE = True
+
+
+def synth_hash() -> str:
+    """Hash of the generator's cloud-side source and scenario files (the cache key)."""
+    import jointmap.synth as synth
+
+    h = hashlib.sha256()
+    base = Path(synth.__file__).parent
+    files = [base / m for m in CLOUD_MODULES] + sorted((base / "scenarios").glob("*.yaml"))
+    for f in files:
+        if f.exists():
+            h.update(f.relative_to(base).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:10]
+
+
+def site_dir(scenario: str, n_points: int, seed: int) -> Path:
+    """Cached site folder; generated when missing (``--reuse-sites``: any generator
+    version of the same scenario, size and seed, newest first)."""
+    d = SITES / f"{scenario}_{n_points}_{seed}_{synth_hash()}"
+    if REUSE_ANY and not (d / "truth" / "sets.parquet").exists():
+        old = sorted(
+            (
+                x
+                for x in SITES.glob(f"{scenario}_{n_points}_{seed}_*")
+                if (x / "truth" / "sets.parquet").exists()
+            ),
+            key=lambda x: x.stat().st_mtime,
+        )
+        if old:
+            return old[-1]
+    if not (d / "truth" / "sets.parquet").exists():
+        from jointmap.synth import generate_site
+
+        t0 = time.perf_counter()
+        print(f"generating {d.name} ...", file=sys.stderr, flush=True)
+        generate_site(scenario, n_points=n_points, seed=seed, out_dir=d)
+        print(f"  {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    return d
+
+
+# ---------------------------------------------------------------------------- one run
+def _axial_dd_rmse(tf, pp) -> float:
+    """Dip-direction RMSE where a near-vertical plane whose upward normal flipped across
+    the horizon (dd differs by ~180 deg, dip ~90) is compared as the same axis."""
+    dt, dp = tf["dip_direction"].to_numpy(), pp["dip_direction"].to_numpy()
+    d = (dp - dt + 180.0) % 360.0 - 180.0
+    d2 = (dp - dt) % 180.0
+    d2 = np.minimum(d2, 180.0 - d2)
+    steep = (tf["dip"].to_numpy() > 75) & (pp["dip"].to_numpy() > 75)
+    e = np.where(steep, np.minimum(np.abs(d), d2), d)
+    e = e[np.isfinite(e)]
+    return float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
+
+
+def run_one(spec: dict) -> dict:
+    """Segment + evaluate one site with one method (runs inside the worker process)."""
+    import pandas as pd
+
+    from jointmap.evaluate.metrics import evaluate_segmentation, match_planes
+    from jointmap.ingest import flag_outliers
+    from jointmap.io.cloud import read_cloud
+    from jointmap.segment.baselines import segment_with
+
+    site = Path(spec["site"])
+    xyz = read_cloud(site / "cloud.las").xyz
+    tp = pd.read_parquet(site / "truth" / "points.parquet")
+    truth_facet = tp["facet_id"].to_numpy()
+    rng = np.random.default_rng(spec.get("seed", 0) + 991)
+    sel = np.arange(len(xyz))
+    if spec.get("thin", 1.0) < 1.0:
+        sel = np.sort(rng.choice(len(xyz), int(round(spec["thin"] * len(xyz))), replace=False))
+        xyz = xyz[sel]
+        truth_facet = truth_facet[sel]
+    if spec.get("noise_mm", 0.0) > 0:
+        xyz = xyz + rng.normal(0.0, spec["noise_mm"] * 1e-3, xyz.shape)
+    keep = ~flag_outliers(xyz)
+    t0 = time.perf_counter()
+    res = segment_with(spec["method"], xyz[keep], seed=spec.get("seed", 0))
+    wall = time.perf_counter() - t0
+    pid = np.full(len(xyz), -1, np.int64)
+    pid[keep] = res.plane_id
+    tf = pd.read_parquet(site / "truth" / "facets.parquet")
+    ts = pd.read_parquet(site / "truth" / "sets.parquet")
+    m = evaluate_segmentation(truth_facet, pid, tf, res.planes, ts, res.sets)
+    mt = match_planes(truth_facet, pid)
+    if len(mt.facet_id):
+        a = tf.set_index("facet_id").loc[mt.facet_id]
+        b = res.planes.set_index("plane_id").loc[mt.plane_id]
+        m["dip_direction_rmse_axial_deg"] = _axial_dd_rmse(a, b)
+        m["trace_ratio_median"] = float(
+            np.median(b["trace_length_m"].to_numpy() / a["trace_length_m"].to_numpy())
+        )
+    m["wall_s"] = wall
+    m["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    m["n_points_run"] = int(keep.sum())
+    m["n_sets_truth"] = int(len(ts))
+    m["spacing_m"] = res.flags.get("spacing_m")
+    return m
+
+
+def code_hash() -> str:
+    """Hash of the segmentation and parameter code (run-cache key)."""
+    import jointmap.params as params
+    import jointmap.segment as segment
+
+    h = hashlib.sha256()
+    for pkg in (segment, params):
+        for f in sorted(Path(pkg.__file__).parent.glob("*.py")):
+            h.update(f.read_bytes())
+    return h.hexdigest()[:10]
+
+
+def run_sub(spec: dict, timeout: float = 3600) -> dict:
+    """``run_one`` in a fresh interpreter (its own peak RSS); results are cached under
+    ``_sites/_runs`` by site, run options and code hash (``--no-cache`` to rerun)."""
+    key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:12]
+    cache = SITES / "_runs" / f"{Path(spec['site']).name}_{spec['method']}_{key}_{code_hash()}.json"
+    if USE_CACHE and cache.exists():
+        return json.loads(cache.read_text())
+    cmd = [sys.executable, __file__, "--_worker", json.dumps(spec)]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    if p.returncode != 0:
+        tail = (p.stderr or "").strip().splitlines()[-3:]
+        print(f"  FAILED {spec['method']} on {Path(spec['site']).name}: {tail}", file=sys.stderr)
+        return {"error": " | ".join(tail), "total_s": time.perf_counter() - t0}
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    out["total_s"] = time.perf_counter() - t0
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps(out, default=float))
+    return out
+
+
+# ---------------------------------------------------------------------------- tables
+def _f(v, fmt="{:.3f}") -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "n/m"
+    return fmt.format(v)
+
+
+ACC_COLS = [
+    ("recall", "recall", "{:.3f}"),
+    ("precision", "precision", "{:.3f}"),
+    ("mean_iou", "mean IoU", "{:.3f}"),
+    ("dip_rmse_deg", "dip RMSE °", "{:.2f}"),
+    ("dip_direction_rmse_deg", "dip dir. RMSE °", "{:.2f}"),
+    ("dip_direction_rmse_axial_deg", "dip dir. RMSE ° (axial)", "{:.2f}"),
+    ("spacing_rel_error", "spacing err.", "{:.1%}"),
+    ("trace_length_rel_error", "trace err.", "{:.1%}"),
+    ("jrc_rmse", "JRC RMSE", "{:.2f}"),
+    ("aperture_rmse_mm", "aperture RMSE mm", "{:.2f}"),
+    ("n_matched_sets", "sets found/true", None),
+    ("wall_s", "seg+param s", "{:.1f}"),
+]
+
+
+def acc_table(rows: list[tuple[str, str, dict]]) -> str:
+    head = ["site", "method"] + [c[1] for c in ACC_COLS]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for site, method, m in rows:
+        if "error" in m:
+            out.append(f"| {site} | {method} | failed: {m['error'][:80]} |")
+            continue
+        cells = [site, method]
+        for key, _, fmt in ACC_COLS:
+            if key == "n_matched_sets":
+                cells.append(f"{m.get('n_matched_sets', 0)}/{m.get('n_sets_truth', '?')}")
+            else:
+                cells.append(_f(m.get(key), fmt))
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def mean_rows(rows, by_method=True):
+    """Mean of each metric over sites, per method."""
+    agg: dict[str, list[dict]] = {}
+    for _, method, m in rows:
+        if "error" not in m:
+            agg.setdefault(method, []).append(m)
+    out = []
+    for method, ms in agg.items():
+        avg = {}
+        for key, _, _ in ACC_COLS:
+            v = [x.get(key) for x in ms]
+            v = [x for x in v if isinstance(x, int | float) and np.isfinite(x)]
+            avg[key] = float(np.mean(v)) if v else float("nan")
+        avg["n_matched_sets"] = f"{np.mean([x.get('n_matched_sets', 0) for x in ms]):.1f}"
+        avg["n_sets_truth"] = f"{np.mean([x.get('n_sets_truth', 0) for x in ms]):.1f}"
+        out.append((f"mean of {len(ms)}", method, avg))
+    return out
+
+
+def target_table(avg: dict) -> str:
+    out = ["| metric | target | ours (mean) | met |", "|---|---|---|---|"]
+    for key, (op, t) in TARGETS.items():
+        v = avg.get(key, float("nan"))
+        ok = np.isfinite(v) and (v >= t if op == ">=" else v <= t)
+        out.append(f"| {key} | {op} {t} | {_f(v, '{:.3f}')} | {'yes' if ok else 'no'} |")
+    return "\n".join(out)
+
+
+NOTES = """## Reading the numbers
+
+* Ours = `segment_with("jointmap")` with `SegmentConfig()` defaults, unguided (whole
+  cloud, no ROIs), so it is the paper's "point-cloud-only" mode, not its guided mode.
+  Baselines use their own defaults (`jointmap.segment.baselines`).
+* Recall / precision / IoU: truth facets and predicted planes of >= 200 points, greedy
+  one-to-one matching at IoU >= 0.5 (`evaluate_segmentation`). Most unmatched predicted
+  planes lie on the generator's non-joint "break" surfaces (`slope_face_other`), which are
+  locally planar patches: without image guidance (ROIs) nothing tells them from joints.
+* Dip direction: `evaluate_segmentation` wraps the azimuth difference; a near-vertical
+  plane whose fitted upward normal falls on the other side of the horizon than the
+  truth's differs by ~180° there although the planes are 1-2° apart. The 'axial' column
+  compares such planes as axes; it is the meaningful orientation error.
+* Spacing: the truth groups facets by the generator's joint identity and includes facets
+  the scanner never saw; ours groups the *segmented* planes of a set into joints by
+  coplanarity. Even fed the truth facets themselves, coplanarity grouping recovers the
+  truth spacing only to 10-80 % (waviness and curvature tilt the exposures of one joint
+  apart), so this figure measures the definition gap as much as the method.
+* Trace length: maximum extent of the plane's points on its plane (paper, Table 2); the
+  truth uses the whole exposure including occluded parts, so ours is biased low (median
+  ratio ~0.9-0.95, like the paper's explanation of its 9.3 %).
+* JRC: the truth is Z2 of noise-free 10 cm profiles sampled at 1.27 mm. At 1-3 cm point
+  spacing and 2-3 mm range noise the asperities that set JRC are not in the cloud, so
+  JRC is reported only where the profile step is <= `roughness_max_step_m` (5 mm), with a
+  self-affine scale correction (H = 0.7) from that step to 1.27 mm; otherwise n/m.
+* Aperture: only where both walls of an open joint are segmented as separate planes
+  (walls 5-50 mm apart need point spacings well below the aperture).
+"""
+
+
+# ---------------------------------------------------------------------------- main
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="3 scenarios x 1 seed, 300 k, ours")
+    ap.add_argument("--full", action="store_true", help="3 x 3 at 1 M + baselines + more")
+    ap.add_argument("--scenarios", nargs="+", default=None)
+    ap.add_argument("--seeds", nargs="+", type=int, default=None)
+    ap.add_argument("--n-points", type=int, default=None)
+    ap.add_argument("--baselines", nargs="*", default=None, help="baseline methods to run")
+    ap.add_argument("--scaling", nargs="*", type=int, default=None, help="sizes, points")
+    ap.add_argument("--robustness", action="store_true")
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument(
+        "--reuse-sites",
+        action="store_true",
+        help="use a cached site of another generator version when the current one is missing",
+    )
+    ap.add_argument("--no-cache", action="store_true", help="rerun cached (site, method) runs")
+    ap.add_argument("--_worker", default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a._worker:
+        logging.basicConfig(level=logging.WARNING)
+        print(json.dumps(run_one(json.loads(a._worker)), default=float))
+        return 0
+    global REUSE_ANY, USE_CACHE
+    REUSE_ANY = a.reuse_sites
+    USE_CACHE = not a.no_cache
+    scen = a.scenarios or list(SCENARIOS)
+    if a.full:
+        seeds, n = a.seeds or [1, 2, 3], a.n_points or 1_000_000
+        baselines = list(BASELINES) if a.baselines is None else a.baselines
+        scaling = a.scaling if a.scaling is not None else [1_000_000, 4_000_000, 12_800_000]
+        robust = True
+    else:
+        seeds, n = a.seeds or [1], a.n_points or 300_000
+        baselines = a.baselines or []
+        scaling = a.scaling or []
+        robust = a.robustness
+    out_path = a.out or RESULTS / ("segmentation.md" if a.full else "segmentation_quick.md")
+    t_start = time.perf_counter()
+    md = [
+        "# Segmentation benchmark",
+        "",
+        f"Command: `python benchmarks/{Path(__file__).name} {' '.join(sys.argv[1:])}`  ",
+        f"Date: {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}  ",
+        f"Machine: {platform.machine()}, {os.cpu_count()} CPUs visible (shared with other "
+        f"jobs), Python {platform.python_version()}, numpy {np.__version__}  ",
+        f"Sites: `jointmap.synth.generate_site`, generator hash `{synth_hash()}`, "
+        f"{n:,} points unless stated; outliers flagged by `flag_outliers` and dropped.",
+        "",
+        "n/m = not measured (JRC: profile step coarser than `roughness_max_step_m`; aperture:"
+        " no open joint with both walls matched). 'dip dir. RMSE (axial)' folds the 180° "
+        "flips of near-vertical planes (dip > 75°) whose upward normal crossed the horizon.",
+        "",
+    ]
+    rows = []
+    for sc in scen:
+        for seed0 in seeds:
+            d, seed = None, seed0
+            for seed in (seed0, seed0 + 100):
+                try:
+                    d = site_dir(sc, n, seed)
+                    break
+                except Exception as exc:  # a generator failure must not lose the others
+                    print(f"  generator failed for {sc} seed {seed}: {exc!r}", file=sys.stderr)
+                    md.append(f"Note: the generator failed for {sc} seed {seed} ({exc!r}).  ")
+            if d is None:
+                continue
+            for method in ["jointmap", *baselines]:
+                print(f"run {method} on {d.name}", file=sys.stderr, flush=True)
+                m = run_sub({"site": str(d), "method": method, "seed": seed})
+                rows.append((f"{sc} s{seed} [{d.name.rsplit('_', 1)[-1]}]", method, m))
+                if "error" not in m:
+                    print(
+                        f"  recall {m['recall']:.3f} precision {m['precision']:.3f} "
+                        f"IoU {m['mean_iou']:.3f} {m['wall_s']:.1f} s",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+    ours = [r for r in rows if r[1] == "jointmap"]
+    md += ["## Accuracy per site (ours)", "", acc_table(ours), ""]
+    means = mean_rows(rows)
+    md += ["## Mean over sites, ours and baselines", "", acc_table(means), ""]
+    avg = next((m for _, meth, m in means if meth == "jointmap"), {})
+    md += ["## Targets (issue 'Point-cloud core')", "", target_table(avg), ""]
+    if baselines:
+        md += ["## Baselines per site", "", acc_table([r for r in rows if r[1] != "jointmap"])]
+        md += [""]
+    if robust:
+        rr = []
+        sc, seed = scen[0], seeds[0]
+        d = site_dir(sc, n, seed)
+        import yaml
+
+        sy = yaml.safe_load((d / "site.yaml").read_text()) if (d / "site.yaml").exists() else {}
+        from jointmap.synth import SCENARIOS as SC
+
+        spec = SC[sc]
+        s0 = spec.sigma0_mm * (1 + spec.range_coeff_per_m * spec.scanners[0].distance_m)
+        _ = sy
+        for label, extra in (
+            ("100 %", {}),
+            ("50 % density", {"thin": 0.5}),
+            ("25 % density", {"thin": 0.25}),
+            ("2x noise", {"noise_mm": float(np.sqrt(3.0) * s0)}),
+        ):
+            m = run_sub({"site": str(d), "method": "jointmap", "seed": seed, **extra})
+            rr.append((f"{sc} s{seed} {label}", "jointmap", m))
+        md += [
+            "## Robustness",
+            "",
+            f"2x noise: isotropic Gaussian of {np.sqrt(3) * s0:.1f} mm per axis added, so the "
+            f"noise along a surface normal goes from ~{s0:.1f} mm to ~{2 * s0:.1f} mm.",
+            "",
+            acc_table(rr),
+            "",
+        ]
+    if scaling:
+        sr = []
+        for size in scaling:
+            d = site_dir(scen[0], size, seeds[0])
+            m = run_sub({"site": str(d), "method": "jointmap", "seed": seeds[0]})
+            sr.append((size, m))
+        lines = ["| points | seg+param s | s per M points | peak RSS MB | recall | IoU |"]
+        lines.append("|---:|---:|---:|---:|---:|---:|")
+        for size, m in sr:
+            if "error" in m:
+                lines.append(f"| {size:,} | failed | | | | |")
+                continue
+            lines.append(
+                f"| {size:,} | {m['wall_s']:.1f} | {m['wall_s'] / size * 1e6:.1f} | "
+                f"{m['peak_rss_mb']:.0f} | {m['recall']:.3f} | {m['mean_iou']:.3f} |"
+            )
+        md += [
+            "## Scaling (ours)",
+            "",
+            f"Site {scen[0]} seed {seeds[0]}; peak RSS of the worker process (read, outlier "
+            "flagging, segmentation, evaluation).",
+            "",
+            *lines,
+            "",
+        ]
+    md += [NOTES, f"Total benchmark time {time.perf_counter() - t_start:.0f} s.", ""]
+    text = "\n".join(md)
+    print(text)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(text)
+    print(f"wrote {out_path}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
