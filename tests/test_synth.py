@@ -258,3 +258,12 @@ def test_deterministic_by_seed(site, tmp_path):
     assert _digest(info_a) == _digest(info_b)
     info_c = site(name, SEEDS[1])[0]
     assert _digest(info_a) != _digest(info_c)
+
+
+def test_granite_seed3_open_joint_that_fills_its_trace_builds():
+    """Regression: an open-joint slot as long as its whole trace made the centre draw
+    rng.uniform(lo, hi) with hi < lo by rounding (ValueError) for granite_steep seed 3."""
+    from jointmap.synth import SlopeModel
+
+    model = SlopeModel.build(SCENARIOS["granite_steep"], 3)
+    assert model is not None

@@ -692,7 +692,9 @@ class SlopeModel:
             if thi - tlo < 2.0:
                 continue
             length = min(rng.uniform(3.0, 10.0), thi - tlo)
-            c = rng.uniform(tlo + length / 2, thi - length / 2)
+            # uniform over the admissible centres; written so that rounding can never make
+            # the interval negative when the slot fills the whole trace (same draw as uniform)
+            c = tlo + length / 2 + rng.random() * max(0.0, (thi - tlo) - length)
             q = q0 + c * tdir
             # push q onto the current surface height (w) so the slot depth is measured there
             ap = rng.uniform(*sp.aperture_mm) / 1000.0
