@@ -10,55 +10,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-
-def umeyama(src: np.ndarray, dst: np.ndarray):
-    """Similarity (s, R, t) minimising |dst - (s R src + t)|."""
-    ms, md = src.mean(0), dst.mean(0)
-    a, b = src - ms, dst - md
-    U, S, Vt = np.linalg.svd(b.T @ a / len(src))
-    D = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        D[2, 2] = -1
-    R = U @ D @ Vt
-    s = np.trace(np.diag(S) @ D) / (a**2).sum(1).mean()
-    return s, R, md - s * R @ ms
-
-
-def run_sfm(image_dir: Path, work: Path, *, num_threads: int = 2, camera_params=None):
-    """Incremental SfM; ``camera_params`` (SIMPLE_RADIAL f, cx, cy, k1) fixes the intrinsics
-    (a calibrated camera), else they are self-calibrated."""
-    import pycolmap
-
-    work.mkdir(parents=True, exist_ok=True)
-    db = work / "database.db"
-    if db.exists():
-        db.unlink()
-    ext = pycolmap.FeatureExtractionOptions()
-    ext.use_gpu = False
-    ext.num_threads = num_threads
-    ext.sift.max_num_features = 4000
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "SIMPLE_RADIAL"
-    if camera_params is not None:
-        reader.camera_params = ",".join(f"{v:.9g}" for v in camera_params)
-    pycolmap.extract_features(
-        db, image_dir, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
-        extraction_options=ext, device=pycolmap.Device.cpu,
-    )  # fmt: skip
-    mopt = pycolmap.FeatureMatchingOptions()
-    mopt.use_gpu = False
-    mopt.num_threads = num_threads
-    pycolmap.match_exhaustive(db, matching_options=mopt, device=pycolmap.Device.cpu)
-    popt = pycolmap.IncrementalPipelineOptions()
-    popt.num_threads = num_threads
-    if camera_params is not None:
-        popt.ba_refine_focal_length = False
-        popt.ba_refine_extra_params = False
-        popt.ba_refine_principal_point = False
-    recs = pycolmap.incremental_mapping(db, image_dir, work / "sparse", options=popt)
-    if not recs:
-        return None
-    return max(recs.values(), key=lambda r: r.num_reg_images())
+from jointmap.register import umeyama
+from jointmap.sfm import run_sfm
 
 
 def sfm_check(
@@ -69,8 +22,12 @@ def sfm_check(
     out_dir = Path(out_dir)
     cams = pd.read_csv(out_dir / "truth" / "cameras.csv")
     c0 = cams.iloc[0]
-    params = [c0.fx, c0.cx, c0.cy, c0.k1] if calibrated else None
-    rec = run_sfm(out_dir / "images", Path(work), num_threads=num_threads, camera_params=params)
+    intr = {"fx": c0.fx, "cx": c0.cx, "cy": c0.cy, "k1": c0.k1} if calibrated else None
+    res = run_sfm(
+        out_dir / "images", Path(work), intrinsics=intr, num_threads=num_threads,
+        max_num_features=4000, min_registered=1, min_registered_share=0.0,
+    )  # fmt: skip
+    rec = res.reconstruction
     if rec is None:
         return {"registered": 0, "n_images": len(cams)}
     origin = np.asarray(model.origin, float)
@@ -83,7 +40,8 @@ def sfm_check(
         est.append(img.projection_center())
         ref.append(true[img.name])
     est, ref = np.array(est), np.array(ref)
-    s, R, t = umeyama(est, ref)
+    sim = umeyama(est, ref)
+    s, R, t = sim.s, sim.R, sim.t
     aligned = (s * (R @ est.T)).T + t
     rms = float(np.sqrt(((aligned - ref) ** 2).sum(1).mean()))
     P = np.array([p.xyz for p in rec.points3D.values()])
