@@ -77,6 +77,7 @@ from jointmap.segment.pipeline import (
     _plane_table,
     _point_plane_res,
     _robust_sigma,
+    roi_union,
     segment_cloud,
     set_table,
 )
@@ -176,27 +177,7 @@ class Workspace:
 
 def _active_points(xyz, rois, n_all):
     """ROI union and first-ROI ids, as segment_cloud does."""
-    roi_id = np.full(n_all, -1, np.int32)
-    active = np.zeros(n_all, bool)
-    empty = []
-    if rois is None:
-        active[:] = True
-    else:
-        for r, idx in enumerate(rois):
-            idx = np.asarray(idx)
-            if idx.size and not np.issubdtype(idx.dtype, np.integer):
-                raise ValueError(f"rois[{r}] must hold integer indices, got {idx.dtype}")
-            idx = idx.astype(np.int64).ravel()
-            if idx.size and (idx.min() < 0 or idx.max() >= n_all):
-                raise ValueError(
-                    f"rois[{r}] has indices outside [0, {n_all}): {idx.min()}..{idx.max()}"
-                )
-            if idx.size == 0:
-                empty.append(r)
-                continue
-            free = idx[roi_id[idx] < 0]
-            roi_id[free] = r
-            active[idx] = True
+    active, roi_id, empty = roi_union(rois, n_all)
     finite = np.isfinite(xyz).all(axis=1)
     return np.flatnonzero(active & finite), roi_id, empty, int((~finite).sum())
 

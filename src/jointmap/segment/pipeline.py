@@ -301,6 +301,46 @@ class SegmentResult:
         return len(self.planes) == 0
 
 
+def roi_union(rois, n_all: int) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Points inside any ROI and the first ROI of each point.
+
+    Parameters
+    ----------
+    rois : sequence of integer index arrays, or None (every point is active, roi_id -1)
+    n_all : int
+        Number of points the indices refer to.
+
+    Returns
+    -------
+    active : (n_all,) bool ndarray
+    roi_id : (n_all,) int32 ndarray
+        First ROI containing the point, -1 none.
+    empty_rois : list of int
+        ROIs without points.
+    """
+    roi_id = np.full(n_all, -1, np.int32)
+    if rois is None:
+        return np.ones(n_all, bool), roi_id, []
+    active = np.zeros(n_all, bool)
+    empty_rois = []
+    for r, idx in enumerate(rois):
+        idx = np.asarray(idx)
+        if idx.size and not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError(f"rois[{r}] must hold integer indices, got {idx.dtype}")
+        idx = idx.astype(np.int64).ravel()
+        if idx.size and (idx.min() < 0 or idx.max() >= n_all):
+            raise ValueError(
+                f"rois[{r}] has indices outside [0, {n_all}): {idx.min()}..{idx.max()}"
+            )
+        if idx.size == 0:
+            empty_rois.append(r)
+            continue
+        free = idx[roi_id[idx] < 0]
+        roi_id[free] = r
+        active[idx] = True
+    return active, roi_id, empty_rois
+
+
 def _empty_frame(cols: dict) -> pd.DataFrame:
     return pd.DataFrame({c: pd.Series([], dtype=t) for c, t in cols.items()})
 
@@ -512,30 +552,11 @@ def segment_cloud(
         return finish()
 
     # ---- active points (ROI union), finite coordinates -------------------------------
-    active = np.zeros(n_all, bool)
-    if rois is None:
-        active[:] = True
-    else:
-        empty_rois = []
-        for r, idx in enumerate(rois):
-            idx = np.asarray(idx)
-            if idx.size and not np.issubdtype(idx.dtype, np.integer):
-                raise ValueError(f"rois[{r}] must hold integer indices, got {idx.dtype}")
-            idx = idx.astype(np.int64).ravel()
-            if idx.size and (idx.min() < 0 or idx.max() >= n_all):
-                raise ValueError(
-                    f"rois[{r}] has indices outside [0, {n_all}): {idx.min()}..{idx.max()}"
-                )
-            if idx.size == 0:
-                empty_rois.append(r)
-                continue
-            free = idx[roi_id[idx] < 0]
-            roi_id[free] = r
-            active[idx] = True
-        if empty_rois:
-            flags["reasons"].append("empty_rois")
-            flags["empty_rois"] = empty_rois
-            warn.append(f"{len(empty_rois)} ROI(s) without points: {empty_rois[:20]}")
+    active, roi_id, empty_rois = roi_union(rois, n_all)
+    if empty_rois:
+        flags["reasons"].append("empty_rois")
+        flags["empty_rois"] = empty_rois
+        warn.append(f"{len(empty_rois)} ROI(s) without points: {empty_rois[:20]}")
     finite = np.isfinite(xyz).all(axis=1)
     if (~finite).any():
         flags["reasons"].append("nonfinite_points")
