@@ -808,6 +808,12 @@ class SlopeModel:
         )
 
     # ------------------------------------------------------------------ casting
+    _SURFACE_KEYS = ("CP", "CR", "ENV", "PN", "PD", "PQ", "PE1", "PE2", "PWAV", "PCUR", "PROUGH")
+
+    def _surface_args(self) -> tuple:
+        """Block and plane arrays every exact surface kernel takes, in kernel order."""
+        return tuple(self.arrays[k] for k in self._SURFACE_KEYS)
+
     def _cast_face_frame(self, O: np.ndarray, D: np.ndarray, tmax: float = 1e4):
         a = self.arrays
         r = self.raster
@@ -825,17 +831,7 @@ class SlopeModel:
             tmax,
             zf,
             self.scenario.height_m,
-            a["CP"],
-            a["CR"],
-            a["ENV"],
-            a["PN"],
-            a["PD"],
-            a["PQ"],
-            a["PE1"],
-            a["PE2"],
-            a["PWAV"],
-            a["PCUR"],
-            a["PROUGH"],
+            *self._surface_args(),
         )
         pk = self.planes["kind"]
         brk = (P >= 0) & (pk[np.maximum(P, 0)] == K.KIND_BREAK)
@@ -949,7 +945,6 @@ class SlopeModel:
 
     def surface_height(self, u: np.ndarray, v: np.ndarray):
         """Exact face height w (with roughness) and plane index at face coords (u, v)."""
-        a = self.arrays
         r = self.raster
         return K.surface_points(
             np.ascontiguousarray(u, float),
@@ -958,15 +953,5 @@ class SlopeModel:
             r["u0"],
             r["v0"],
             r["res"],
-            a["CP"],
-            a["CR"],
-            a["ENV"],
-            a["PN"],
-            a["PD"],
-            a["PQ"],
-            a["PE1"],
-            a["PE2"],
-            a["PWAV"],
-            a["PCUR"],
-            a["PROUGH"],
+            *self._surface_args(),
         )
