@@ -17,12 +17,6 @@ try:
 except ConfigError as exc:
     _stop(exc)
 
-if "summary" in SITES:
-    _stop(
-        f"{config['sites']}: site 'summary': column 'site': reserved name "
-        "(results/summary/ holds the batch summary)"
-    )
-
 RESULTS = config["results"].rstrip("/")
 LOGS = config["logs"].rstrip("/")
 BENCH = config["benchmarks"].rstrip("/")

@@ -119,6 +119,14 @@ def test_duplicate_site(tmp_path):
         load_sites(p)
 
 
+@pytest.mark.parametrize("name", ["summary", "detector"])
+def test_reserved_site_names(tmp_path, name):
+    # results/summary/ and results/detector/ are workflow folders, not sites
+    p = _table(tmp_path, [f"{name}\ta.las\t\t\t\t\t200\t65\t30"])
+    with pytest.raises(ConfigError, match=f"site '{name}': column 'site': reserved name"):
+        load_sites(p)
+
+
 def test_unknown_column(tmp_path):
     p = _table(tmp_path, ["s1\ta.las\t200\t65\t30\t1"], header=HEADER.strip() + "\tcolour\n")
     with pytest.raises(ConfigError, match="unknown column 'colour'"):

@@ -188,6 +188,13 @@ def load_config(path: str | Path, overrides: Mapping | None = None) -> dict:
     return validate_config(cfg, source=str(path))
 
 
+#: Folders under results/ that belong to the workflow, not to a site.
+RESERVED_SITE_NAMES = {
+    "summary": "the batch summary",
+    "detector": "the trained detector and its evaluation",
+}
+
+
 def _number(raw: str) -> float | str:
     try:
         value = float(raw)
@@ -241,6 +248,11 @@ def load_sites(path: str | Path) -> list[Site]:
         if errors:
             key, problem = _describe(errors[0])
             raise ConfigError(f"{path}: site '{name}': column '{key}': {problem}")
+        if name in RESERVED_SITE_NAMES:
+            raise ConfigError(
+                f"{path}: site '{name}': column 'site': reserved name "
+                f"(results/{name}/ holds {RESERVED_SITE_NAMES[name]})"
+            )
         if name in seen:
             raise ConfigError(f"{path}: site '{name}': duplicate site name (names must be unique)")
         seen.add(name)
