@@ -211,13 +211,14 @@ def _f(v, fmt="{:.3f}") -> str:
 
 ACC_COLS = [
     ("recall", "recall", "{:.3f}"),
+    ("recall_all", "recall incl. random", "{:.3f}"),
     ("precision", "precision", "{:.3f}"),
     ("mean_iou", "mean IoU", "{:.3f}"),
     ("dip_rmse_deg", "dip RMSE °", "{:.2f}"),
     ("dip_direction_rmse_deg", "dip dir. RMSE °", "{:.2f}"),
     ("dip_direction_rmse_axial_deg", "dip dir. RMSE ° (axial)", "{:.2f}"),
     ("spacing_rel_error", "spacing err.", "{:.1%}"),
-    ("spacing_rel_error_seen", "spacing err. (seen joints)", "{:.1%}"),
+    ("spacing_rel_error_all", "spacing err. (all instances)", "{:.1%}"),
     ("trace_length_rel_error", "trace err.", "{:.1%}"),
     ("jrc_rmse", "JRC RMSE", "{:.2f}"),
     ("aperture_rmse_mm", "aperture RMSE mm", "{:.2f}"),
@@ -284,10 +285,19 @@ NOTES = """## Reading the numbers
 * Ours = `segment_with("jointmap")` with `SegmentConfig()` defaults, unguided (whole
   cloud, no ROIs), so it is the paper's "point-cloud-only" mode, not its guided mode.
   Baselines use their own defaults (`jointmap.segment.baselines`).
+* Truth (`jointmap.synth.truth`): one joint = one plane (one orientation, waviness,
+  curvature and roughness per joint instance; persistence patches only decide presence);
+  a facet is one connected exposure of one joint. Random joints (the generator's "break"
+  family, `set_id = -1`) are facets: a plane matching one is no false positive; 'recall'
+  is over set facets, 'recall incl. random' over all. None of the three scenarios needs
+  the break family, so the two recall columns agree here.
 * Recall / precision / IoU: truth facets and predicted planes of >= 200 points, greedy
   one-to-one matching at IoU >= 0.5 (`evaluate_segmentation`). Most unmatched predicted
-  planes lie on the generator's non-joint "break" surfaces (`slope_face_other`), which are
-  locally planar patches: without image guidance (ROIs) nothing tells them from joints.
+  planes of ours lie on `slope_face_other` rock: the walls of height-field steps under
+  overhanging block edges (broken rock of irregular depth, perpendicular to the face; in
+  sandstone_bedded they form a spurious set near 31/195 under the flat bedding). Their
+  relief is long-wavelength (fill relief, 0.25-3 m), so they pass as very wavy planes
+  (fit RMS 3-9 cm, against 0.5-1.5 cm for joints); ours accepts planes that rough.
 * Dip direction: `evaluate_segmentation` wraps the azimuth difference; a near-vertical
   plane whose fitted upward normal falls on the other side of the horizon than the
   truth's differs by ~180° there although the planes are 1-2° apart. The 'axial' column
@@ -296,18 +306,21 @@ NOTES = """## Reading the numbers
   set; the truth lists every set of the scenario, also one the scan barely shows.
   'exposed sets found/exposed' counts only truth sets with >= 3 facets of >= 200 points
   (`evaluate_segmentation(min_set_facets=3)`), the sets a cloud can show.
-* Spacing: the truth groups facets by the generator's joint identity and includes facets
-  the scanner never saw; ours groups the *segmented* planes of a set into joints by
-  coplanarity. 'spacing err. (seen joints)' compares with the truth definition restricted
-  to the facets of >= 200 points (`seen_joint_spacing_m`). Both are far from 3 %: a truth
-  joint is made of persistence patches with their own Fisher-scattered orientations
-  (facets of one joint differ by a median 11-14° and lie ~0.36 m RMS off one plane), so
-  no geometric grouping of the exposures recovers the generator's joint identity; even
-  the truth joint labels of our matched planes give ~80 % mean error against the truth
-  table (sparse sets with a few seen joints of many).
-* Trace length: maximum extent of the plane's points on its plane (paper, Table 2); the
-  truth uses the whole exposure including occluded parts, so ours is biased low (median
-  ratio ~0.9-0.95, like the paper's explanation of its 9.3 %).
+* Spacing: ISRM (1978) normal set spacing on both sides: the mean gap between
+  consecutive joints of a set along a scanline parallel to the set mean normal through
+  the site's reference point (centroid of the points on discontinuities). 'spacing err.'
+  is against the truth over the joints the scan saw (a facet of >= 200 points,
+  `seen_joint_spacing_m`); 'spacing err. (all instances)' against every joint instance
+  of the set in the model, which no scan-based method can see. Ours groups a set's
+  planes into joints by coplanarity (tolerances from each plane's fit RMS and extent,
+  `jointmap.params.spacing.normal_set_spacing`). The mean gap is (t_last - t_first) /
+  (J - 1), so it is set by the extreme joints and by J: one spurious joint (a wall plane
+  in the set) or one missed joint of the few (5-12) seen per set moves it by 10-25 %.
+* Trace length: maximum extension of the plane's points on its plane (paper, Table 2) on
+  both sides: the truth uses the facet's scanned points (`trace_length_m`; the whole
+  exposure on the model raster is `trace_length_model_m`). The remaining error follows
+  the segmentation (its correlation with 1 - IoU over matches is ~0.86; median error
+  ~2 %, mean pulled up by merged or split exposures).
 * JRC: the truth is Z2 of noise-free 10 cm profiles sampled at 1.27 mm. At 1-3 cm point
   spacing and 2-3 mm range noise the asperities that set JRC are not in the cloud, so
   JRC is reported only where the profile step is <= `roughness_max_step_m` (5 mm), with a

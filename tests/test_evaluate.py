@@ -139,48 +139,57 @@ def test_orientation_errors_fold_vertical_flips_only():
 
 
 def test_exposed_sets_and_seen_joint_spacing_hand_values():
-    # truth set 0 (horizontal planes, normal +z): joint 10 = facets 0 (z = 0, area 1) and
-    # 1 (z = 0.4, area 3) -> position (0 + 1.2) / 4 = 0.3; joint 11 = facet 2 at z = 2.0;
-    # joint 12 = facet 3 at z = 5.0 but with 50 cloud points (unseen). Seen spacing =
-    # 2.0 - 0.3 = 1.7 m; the truth table's 2.5 m counts the unseen joint. Set 1 has one
-    # seen facet: not exposed (3 needed).
+    # truth set 0 (horizontal planes, normal +z), reference point x0 = (0, 0, 0): joint 10
+    # = facets 0 and 1 of one joint plane z = 0.3 (facet centroids 0.28 / 0.33: waviness);
+    # joint 11 = facet 2 on z = 2.0; joint 12 = facet 3 on z = 5.0 but with 50 cloud points
+    # (unseen). Seen ISRM spacing along the scanline through x0 = 2.0 - 0.3 = 1.7 m; the
+    # all-instances value in the table is 2.5 m. Set 1 has one seen facet: not exposed.
+    # Facet 5 is a random joint (set_id -1).
     tf = pd.DataFrame(
         {
-            "facet_id": [0, 1, 2, 3, 4],
-            "set_id": [0, 0, 0, 0, 1],
-            "joint_id": [10, 10, 11, 12, 20],
-            "n_points": [300, 300, 300, 50, 300],
-            "area_m2": [1.0, 3.0, 2.0, 2.0, 1.0],
-            "centroid_x": [0.0, 3.0, 1.0, 2.0, 0.0],
-            "centroid_y": [0.0, 1.0, 2.0, 0.0, 0.0],
-            "centroid_z": [0.0, 0.4, 2.0, 5.0, 0.0],
-            "dip": [0.0, 0.0, 0.0, 0.0, 80.0],
-            "dip_direction": [0.0, 0.0, 0.0, 0.0, 90.0],
-            "nx": [0.0, 0.0, 0.0, 0.0, 1.0],
-            "ny": [0.0, 0.0, 0.0, 0.0, 0.0],
-            "nz": [1.0, 1.0, 1.0, 1.0, 0.0],
-            "trace_length_m": [1.0] * 5,
+            "facet_id": [0, 1, 2, 3, 4, 5],
+            "set_id": [0, 0, 0, 0, 1, -1],
+            "joint_id": [10, 10, 11, 12, 20, 30],
+            "n_points": [300, 300, 300, 50, 300, 300],
+            "area_m2": [1.0, 3.0, 2.0, 2.0, 1.0, 1.0],
+            "centroid_x": [0.0, 3.0, 1.0, 2.0, 0.0, 4.0],
+            "centroid_y": [0.0, 1.0, 2.0, 0.0, 0.0, 4.0],
+            "centroid_z": [0.28, 0.33, 2.0, 5.0, 0.0, 1.0],
+            "dip": [0.0, 0.0, 0.0, 0.0, 80.0, 45.0],
+            "dip_direction": [0.0, 0.0, 0.0, 0.0, 90.0, 0.0],
+            "nx": [0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+            "ny": [0.0, 0.0, 0.0, 0.0, 0.0, 0.7071],
+            "nz": [1.0, 1.0, 1.0, 1.0, 0.0, 0.7071],
+            "trace_length_m": [1.0] * 6,
+            "joint_nx": [0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+            "joint_ny": [0.0, 0.0, 0.0, 0.0, 0.0, 0.7071],
+            "joint_nz": [1.0, 1.0, 1.0, 1.0, 0.0, 0.7071],
+            "joint_d": [-0.3, -0.3, -2.0, -5.0, 0.0, -3.5355],
         }
     )
     pp = pd.DataFrame(
         {
-            "plane_id": [0],
-            "dip": [0.0],
-            "dip_direction": [0.0],
-            "nx": [0.0],
-            "ny": [0.0],
-            "nz": [1.0],
-            "trace_length_m": [1.0],
+            "plane_id": [0, 7],
+            "dip": [0.0, 45.0],
+            "dip_direction": [0.0, 0.0],
+            "nx": [0.0, 0.0],
+            "ny": [0.0, 0.7071],
+            "nz": [1.0, 0.7071],
+            "trace_length_m": [1.0, 1.0],
         }
     )
-    truth = np.array([0] * 300 + [1] * 300 + [2] * 300 + [3] * 50 + [4] * 300)
-    pred = np.where(truth == 0, 0, -1)
+    truth = np.array([0] * 300 + [1] * 300 + [2] * 300 + [3] * 50 + [4] * 300 + [5] * 300)
+    pred = np.where(truth == 0, 0, np.where(truth == 5, 7, -1))
     ts = pd.DataFrame(
         {
             "set_id": [0, 1],
             "dip": [0.0, 80.0],
             "dip_direction": [0.0, 90.0],
-            "spacing_mean_m": [2.5, 1.0],
+            "spacing_mean_m": [1.7, 1.0],
+            "spacing_all_m": [2.5, 1.0],
+            "ref_x": [0.0, 0.0],
+            "ref_y": [0.0, 0.0],
+            "ref_z": [0.0, 0.0],
         }
     )
     ps = pd.DataFrame(
@@ -190,11 +199,21 @@ def test_exposed_sets_and_seen_joint_spacing_hand_values():
     assert m["n_truth_sets"] == 2 and m["n_truth_sets_exposed"] == 1
     assert m["n_matched_sets"] == 1 and m["n_matched_exposed_sets"] == 1
     (s,) = m["sets"]
-    assert s["spacing_true_seen_m"] == pytest.approx(1.7)
-    assert m["spacing_rel_error_seen"] == pytest.approx(0.1)
-    assert m["spacing_rel_error"] == pytest.approx(abs(1.87 - 2.5) / 2.5)
-    # without set and joint columns the exposed figures are absent, not wrong
+    assert s["spacing_true_m"] == pytest.approx(1.7)
+    assert m["spacing_rel_error"] == pytest.approx(0.1)
+    assert m["spacing_rel_error_all"] == pytest.approx(abs(1.87 - 2.5) / 2.5)
+    # recall over the 4 seen set facets (facets 0, 1, 2, 4), 1 matched; the plane on the
+    # random joint is a true positive (precision 2/2), recall_all counts it (2 of 5)
+    assert m["recall"] == pytest.approx(1 / 4)
+    assert m["recall_all"] == pytest.approx(2 / 5)
+    assert m["precision"] == 1.0 and m["n_random_facets_counted"] == 1
+    # the seen spacing follows min_points: with 50 the unseen joint counts, (5 - 0.3) / 2
+    m50 = evaluate_segmentation(truth, pred, tf, pp, ts, ps, min_points=50)
+    assert m50["sets"][0]["spacing_true_m"] == pytest.approx(2.35)
+    # without joint planes the truth table's value is used; without set columns the
+    # exposed figures are absent, not wrong
     m2 = evaluate_segmentation(
         truth, pred, tf.drop(columns=["set_id", "joint_id"]), pp, ts, ps, min_points=200
     )
-    assert "n_truth_sets_exposed" not in m2 and math.isnan(m2["spacing_rel_error_seen"])
+    assert "n_truth_sets_exposed" not in m2
+    assert m2["sets"][0]["spacing_true_m"] == pytest.approx(1.7)

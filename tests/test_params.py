@@ -153,17 +153,56 @@ def test_rough_plane_jrc_in_segmentation():
     assert abs(r2.planes["jrc"].iloc[0] - want) < 2.0
 
 
-def test_joint_spacing_groups_coplanar_pieces():
-    from jointmap.params.spacing import joint_groups, joint_spacing_m
+def test_normal_set_spacing_hand_example():
+    from jointmap.params.spacing import (
+        joint_groups,
+        normal_set_spacing,
+        reference_point_m,
+        scanline_positions_m,
+    )
 
-    # three joints 1 m apart along z; the middle one exposed as two pieces 5 m apart
+    # four parallel horizontal joints at z = 0, 0.8, 2.0, 2.6; the one at z = 2.0 has no
+    # exposure; the one at z = 0.8 is exposed twice, 5 m apart (0.8 and 0.81: waviness).
+    # Scanline through x0 = 0 along +z: joints at 0, 0.8 (weights equal), 2.6 ->
+    # gaps 0.805, 1.795: mean 1.3, std 0.7000357..., frequency 1 / 1.3
     n = np.array([[0, 0, 1.0]] * 4)
-    c = np.array([[0, 0, 0.0], [0, 0, 1.0], [5, 0, 1.01], [0, 0, 2.0]])
-    lab = joint_groups(c, n, max_angle_deg=5, max_offset_m=0.05)
+    c = np.array([[0, 0, 0.0], [0, 0, 0.8], [5, 0, 0.81], [0, 0, 2.6]])
+    rms = np.full(4, 0.005)
+    ext = np.full(4, 2.0)
+    lab = joint_groups(c, n, rms, ext)
     assert lab[1] == lab[2] and len(set(lab.tolist())) == 3
-    a = np.array([1.0, 1.0, 3.0, 1.0])  # area-weighted position of the middle joint: 1.0075
-    m, s, k, nj = joint_spacing_m(c, n, a, np.array([0, 0, 1.0]), max_offset_m=0.05)
-    assert nj == 3 and k == 2
-    assert m == pytest.approx(1.0, abs=1e-9)
-    assert s == pytest.approx(np.std([1.0075, 0.9925], ddof=1), rel=1e-6)
-    assert np.isnan(joint_spacing_m(c[:1], n[:1], a[:1], n[0])[0])
+    # equal distance to x0 would give equal weights; here piece 2 is 5 m out, so its
+    # weight is 1 / (r^2 + 25 s^2) with s = sqrt(12) r / L
+    r, s_ = 0.005, np.sqrt(12) * 0.005 / 2.0
+    w1 = 1 / (r**2 + 0.64 * s_**2)
+    w2 = 1 / (r**2 + (25 + 0.81**2) * s_**2)
+    mid = (w1 * 0.8 + w2 * 0.81) / (w1 + w2)
+    res = normal_set_spacing(c, n, rms, ext, np.array([0, 0, 1.0]), np.zeros(3))
+    assert res.n_joints == 3 and res.n_gaps == 2
+    assert res.mean_m == pytest.approx(1.3, abs=1e-12)
+    assert res.std_m == pytest.approx(np.std([mid, 2.6 - mid], ddof=1), rel=1e-9)
+    assert res.frequency_per_m == pytest.approx(1 / 1.3)
+    np.testing.assert_allclose(res.positions_m, [0.0, mid, 2.6])
+    # a tilted joint crosses the scanline where its plane does: normal (0, sin 10, cos 10)
+    # through (0, 5, 1) meets the z axis at z = 1 + 5 tan 10 deg
+    nt = np.array([[0, np.sin(np.radians(10)), np.cos(np.radians(10))]])
+    t = scanline_positions_m(np.array([[0, 5, 1.0]]), nt, [0, 0, 1.0], np.zeros(3))
+    assert t[0] == pytest.approx(1 + 5 * np.tan(np.radians(10)), rel=1e-12)
+    # a joint 0.3 m off with the same normal is another joint
+    assert len(set(joint_groups(c[:2] + [[0, 0, 0], [0, 0, -0.5]], n[:2], rms[:2], ext[:2]))) == 2
+    # reference point: point-weighted centroid of all planes
+    x0 = reference_point_m(np.array([[0, 0, 0], [4, 0, 0.0]]), [100, 300])
+    np.testing.assert_allclose(x0, [3.0, 0, 0])
+    one = normal_set_spacing(c[:1], n[:1], rms[:1], ext[:1], n[0], np.zeros(3))
+    assert np.isnan(one.mean_m) and one.n_joints == 1
+
+
+def test_joint_pole_weights_count_each_joint_once():
+    from jointmap.segment.pipeline import joint_pole_weights
+
+    # two exposures of one horizontal joint (z = 0 and 0.005, 4 m apart) and one joint
+    # 1 m above: the first two share one unit of pole weight
+    n = np.array([[0, 0, 1.0]] * 3)
+    c = np.array([[0, 0, 0.0], [4, 0, 0.005], [0, 0, 1.0]])
+    w = joint_pole_weights(n, c, np.full(3, 0.005), np.full(3, 2.0), max_angle_deg=8.0)
+    np.testing.assert_allclose(w, [0.5, 0.5, 1.0])

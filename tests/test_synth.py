@@ -127,7 +127,7 @@ def test_site_truth_consistent(site, name, seed):
     # set means near the configured means (within sampling error of a Fisher mean)
     for srow in sets.itertuples():
         spec = sc.sets[srow.set_id]
-        if srow.n_facets < 3:
+        if srow.n_joints < 3:
             continue
         ang = float(
             angle_between_axes(
@@ -135,21 +135,65 @@ def test_site_truth_consistent(site, name, seed):
                 normal_from_dip(spec.dip, spec.dip_direction),
             )
         )
-        a95 = 140.0 / np.sqrt(spec.fisher_k * srow.n_facets)
+        # one orientation per joint: the joints, not the facets, are the independent samples
+        a95 = 140.0 / np.sqrt(spec.fisher_k * srow.n_joints)
         assert ang < max(4.0, 2.5 * a95), (srow.name, ang)
-    # spacing recomputed independently from facets.parquet
+    # reference point: centroid of the cloud points on truth facets (set or random joints)
+    onf = pts["facet_id"].to_numpy() >= 0
+    x0 = np.stack([x, y, z], axis=1)[onf].mean(axis=0)
+    assert np.allclose(sets[["ref_x", "ref_y", "ref_z"]].to_numpy(), x0, atol=1e-6)
+    # one joint = one plane: every facet of a joint carries the same joint plane, and the
+    # facet planes (fitted to the noise-free surface) lie on it within waviness/curvature
+    jn = fac[["joint_nx", "joint_ny", "joint_nz"]].to_numpy()
+    assert np.allclose(np.linalg.norm(jn, axis=1), 1.0) and (jn[:, 2] >= -1e-12).all()
+    for _j, g in fac.groupby("joint_id"):
+        assert g[["joint_nx", "joint_ny", "joint_nz", "joint_d"]].nunique().max() == 1
+        assert g["set_id"].nunique() == 1
+    surf = fac[fac["pair_facet_id"] < 0]
+    cj = surf[["centroid_x", "centroid_y", "centroid_z"]].to_numpy()
+    dist = np.abs(
+        (surf[["joint_nx", "joint_ny", "joint_nz"]].to_numpy() * cj).sum(1) + surf["joint_d"]
+    )
+    ell = np.array(
+        [max(3.0, 2.0 * sc.sets[s_].spacing_mean_m) if s_ >= 0 else 3.0 for s_ in surf["set_id"]]
+    )
+    crad = surf["curvature_radius_m"].to_numpy()
+    bend = np.where(np.isfinite(crad), 2 * ell**2 / np.where(np.isfinite(crad), crad, 1.0), 0.0)
+    assert (dist <= 2 * surf["waviness_amplitude_m"] + bend + 0.02).all()
+    # spacing: ISRM normal set spacing along the scanline through x0 along the set mean
+    # normal m, over the joints with a facet of >= 200 cloud points, recomputed here
     for srow in sets.itertuples():
-        f = fac[fac["set_id"] == srow.set_id]
-        if f["joint_id"].nunique() < 2:
-            continue
         m = normal_from_dip(srow.dip, srow.dip_direction)
-        off = {}
-        for j, g in f.groupby("joint_id"):
-            cc = g[["centroid_x", "centroid_y", "centroid_z"]].to_numpy() - c.mean(0)
-            off[j] = np.average(cc @ m, weights=g["area_m2"])
-        gaps = np.diff(np.sort(list(off.values())))
-        assert srow.spacing_mean_m == pytest.approx(gaps.mean(), rel=1e-6)
-        assert 0.2 * srow.spacing_config_m < srow.spacing_mean_m < 5 * srow.spacing_config_m
+        f = fac[(fac["set_id"] == srow.set_id) & (fac["n_points"] >= 200)]
+        j = f.drop_duplicates("joint_id")
+        assert srow.n_joints_seen == len(j)
+        if len(j) < 2:
+            assert np.isnan(srow.spacing_mean_m)
+            continue
+        nj = j[["joint_nx", "joint_ny", "joint_nz"]].to_numpy()
+        t = np.sort(-(j["joint_d"].to_numpy() + nj @ x0) / (nj @ m))
+        assert srow.spacing_mean_m == pytest.approx(np.diff(t).mean(), rel=1e-6)
+    for srow in sets.itertuples():
+        # every instance of the family, exposed or not: the configured distribution
+        assert 0.5 * srow.spacing_config_m < srow.spacing_all_m < 2 * srow.spacing_config_m
+    # random joints (set_id -1: the auxiliary break family) are facets like the sets'
+    rnd = fac[fac["set_id"] < 0]
+    assert (rnd["pair_facet_id"] < 0).all()
+    # trace length: from the facet's scanned points (<= the whole exposure on the raster,
+    # up to noise and the facet lookup, which takes hits up to 2 raster cells (diagonal)
+    # from the facet's cells at either end)
+    tl = fac[(fac["n_points"] >= 30) & (fac["pair_facet_id"] < 0)]
+    excess = tl["trace_length_m"] - tl["trace_length_model_m"]
+    assert (excess <= 4 * np.sqrt(2) * RES + 0.05).all(), excess.max()
+    for row in tl[tl["n_points"] >= 30].head(10).itertuples():
+        p = xyz[fid == row.facet_id]
+        nn = np.array([row.nx, row.ny, row.nz])
+        cc = np.array([row.centroid_x, row.centroid_y, row.centroid_z])
+        a_ = np.cross(nn, [1.0, 0, 0] if abs(nn[0]) < 0.9 else [0, 1.0, 0])
+        a_ /= np.linalg.norm(a_)
+        uv = np.stack([(p - cc) @ a_, (p - cc) @ np.cross(nn, a_)], 1)
+        dmax = np.sqrt(((uv[:, None] - uv[None]) ** 2).sum(-1)).max()
+        assert row.trace_length_m == pytest.approx(dmax, abs=1e-3)  # LAS quantisation
     # open joints: two parallel walls, separation = aperture
     walls = fac[fac["pair_facet_id"] >= 0]
     for row in walls.itertuples():

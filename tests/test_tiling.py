@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from _synth_planes import UTM, rectangle
 
-from jointmap.evaluate.metrics import match_planes
+from jointmap.evaluate.metrics import evaluate_segmentation, match_planes
 from jointmap.params.orientation import axial_angle_deg, dip_dipdir2normal
-from jointmap.segment import SegmentConfig, segment_cloud
+from jointmap.segment import SegmentConfig, segment_cloud, tiling
+from jointmap.segment.planes import moments_fit
 from jointmap.segment.tiling import (
     auto_tile_size_m,
     border_merge_pairs,
@@ -179,10 +180,122 @@ def test_segment_stage_tiles_large_clouds_with_rois(tmp_path):
     planes = pd.read_parquet(tmp_path / "planes.parquet")
     assert len(planes) == 5 == len(res.planes)
     lab = read_cloud(tmp_path / "labels.laz")
+    # DESIGN.md: every input point, in input order; plane_id int32, set_id int16, roi_id int32
+    assert len(lab.xyz) == len(xyz)
+    np.testing.assert_allclose(lab.xyz, xyz, atol=1e-3)
+    np.testing.assert_array_equal(np.asarray(lab.dims["point_id"]), np.arange(len(xyz)))
+    for dim, dt in (("plane_id", np.int32), ("set_id", np.int16), ("roi_id", np.int32)):
+        assert np.asarray(lab.dims[dim]).dtype == dt, dim
     pid = np.asarray(lab.dims["plane_id"])
+    # each labelled point lies on the plane its label names (labels are not shuffled)
+    pl = planes.set_index("plane_id").loc[pid[pid >= 0]]
+    nrm = pl[["nx", "ny", "nz"]].to_numpy()
+    dist = np.abs(np.einsum("ij,ij->i", lab.xyz[pid >= 0], nrm) + pl["d"].to_numpy())
+    assert np.quantile(dist, 0.99) < 0.02
     assert (pid[np.isin(label, [0, 1, 2, 3, 16], invert=True)] == -1).all()
     for t, roi in ((0, 0), (1, 0), (2, 0), (3, 0), (16, 1)):
         got = pid[label == t]
         best = np.bincount(got[got >= 0]).argmax()
         assert np.mean(got == best) > 0.95
         assert planes.set_index("plane_id").loc[best, "roi_id"] == roi
+
+
+def test_border_merge_one_to_one():
+    """Plane 0 of tile A covers two coplanar planes (1, 2) of tile B in the overlap: only the
+    one sharing most points merges (no chaining of distinct planes through one)."""
+    n = np.array([[0, 0, 1.0]] * 3)
+    tl = np.zeros(100, int)
+    ol = np.r_[np.ones(60), np.full(40, 2)].astype(int)
+    ot = np.ones(100, int)
+    assert border_merge_pairs(tl, ol, ot, n, max_angle_deg=8.0).tolist() == [[0, 1]]
+    both = border_merge_pairs(tl, ol, ot, n, max_angle_deg=8.0, one_to_one=False)
+    assert both.tolist() == [[0, 1], [0, 2]]
+
+
+def test_chunked_moments_and_plane_gather_match_reference(monkeypatch):
+    rng = np.random.default_rng(4)
+    xyz = rng.normal(size=(5003, 3)) * [5.0, 3.0, 0.2] + UTM
+    lab = rng.integers(-1, 7, len(xyz)).astype(np.int32)
+    origin = xyz.mean(axis=0)
+    real = tiling._chunks
+    monkeypatch.setattr(tiling, "_chunks", lambda n, chunk=None: real(n, 331))
+    got = tiling._moments(xyz, lab, 7, origin)
+    ref = moments_fit(xyz - origin, lab.astype(np.int64), 7)
+    for g, r in zip(got, ref, strict=True):
+        np.testing.assert_allclose(g, r, rtol=1e-9, atol=1e-9)
+    cnt = np.bincount(lab[lab >= 0], minlength=7)
+    roi = rng.integers(-1, 3, len(xyz)).astype(np.int32)
+    seen = list(tiling._points_by_plane(xyz, lab, roi.__getitem__, origin, cnt, budget=900))
+    assert len(seen) == 7
+    for i, (q, r) in enumerate(seen):
+        rows = np.flatnonzero(lab == i)  # input order
+        np.testing.assert_array_equal(q, xyz[rows] - origin)
+        np.testing.assert_array_equal(r, roi[rows])
+
+
+@pytest.fixture(scope="module")
+def synth_runs(tmp_path_factory):
+    """A small generated site (the project's generator, with truth), segmented untiled and
+    in forced tiles (13 tiles), with a working-set cap small enough that the untiled run
+    coarsens its voxel, as on a 12.8 M cloud with the default cap."""
+    import pandas as pd
+
+    from jointmap.io import read_cloud
+    from jointmap.synth import generate_site
+
+    d = tmp_path_factory.mktemp("synth_tiled")
+    generate_site("limestone_blocky", n_points=150_000, seed=1, out_dir=d, res=0.1)
+    xyz = read_cloud(d / "cloud.las").xyz
+    truth = {
+        "facet": pd.read_parquet(d / "truth" / "points.parquet")["facet_id"].to_numpy(),
+        "facets": pd.read_parquet(d / "truth" / "facets.parquet"),
+        "sets": pd.read_parquet(d / "truth" / "sets.parquet"),
+    }
+    cfg = SegmentConfig(max_working_points=15_000, tile_points=40_000)
+    untiled = segment_cloud(xyz, config=cfg)
+    real = tiling._chunks
+    with pytest.MonkeyPatch.context() as mp:  # many chunks: exercise the chunk boundaries
+        mp.setattr(tiling, "_chunks", lambda n, chunk=None: real(n, 9_973))
+        tiled = segment_tiled(xyz, config=cfg)
+    score = {
+        name: evaluate_segmentation(
+            truth["facet"], r.plane_id, truth["facets"], r.planes, truth["sets"], r.sets
+        )
+        for name, r in (("untiled", untiled), ("tiled", tiled))
+    }
+    return untiled, tiled, score
+
+
+def test_tiles_work_at_the_untiled_resolution(synth_runs):
+    untiled, tiled, _ = synth_runs
+    assert tiled.flags["tiled"] and tiled.flags["n_tiles"] >= 4
+    assert untiled.flags["voxel_m"] > 2.5 * untiled.flags["spacing_m"]  # the cap coarsened it
+    assert tiled.flags["voxel_m"] == pytest.approx(untiled.flags["voxel_m"], rel=0.05)
+
+
+def test_tiled_scores_like_untiled_against_truth(synth_runs):
+    *_, score = synth_runs
+    u, t = score["untiled"], score["tiled"]
+    assert u["recall"] > 0.6  # the untiled reference itself works on this site
+    assert t["recall"] >= u["recall"] - 0.05
+    assert t["precision"] >= u["precision"] - 0.05
+    assert t["mean_iou"] >= u["mean_iou"] - 0.03
+    assert t["dip_rmse_deg"] <= u["dip_rmse_deg"] + 0.3
+    assert t["dip_direction_rmse_deg"] <= u["dip_direction_rmse_deg"] + 0.5
+
+
+def test_tiled_result_arrays_are_compact_and_complete(synth_runs):
+    untiled, tiled, _ = synth_runs
+    n = len(untiled.plane_id)
+    for r in (untiled, tiled):
+        assert r.plane_id.dtype == np.int32 and r.plane_id.shape == (n,)
+        assert r.set_id.dtype == np.int16 and r.roi_id.dtype == np.int32
+        assert r.normals.dtype == np.float32 and r.normals.shape == (n, 3)
+    # labels name existing planes; set ids agree with the plane table
+    pid = tiled.plane_id
+    assert pid.max() == len(tiled.planes) - 1 and pid.min() >= -1
+    np.testing.assert_array_equal(
+        tiled.set_id[pid >= 0], tiled.planes["set_id"].to_numpy()[pid[pid >= 0]]
+    )
+    assert (tiled.set_id[pid < 0] == -1).all()
+    np.testing.assert_array_equal(np.bincount(pid[pid >= 0]), tiled.planes["n_points"])

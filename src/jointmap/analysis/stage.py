@@ -27,8 +27,7 @@ from jointmap.analysis.kinematics import kinematic_analysis
 from jointmap.analysis.wedge import WedgeResult, wedge_table
 from jointmap.io import read_provenance, read_table, write_table
 from jointmap.params.orientation import dip_dipdir2normal
-from jointmap.params.spacing import joint_positions_m
-from jointmap.segment.pipeline import PLANE_COLUMNS, set_table
+from jointmap.segment.pipeline import PLANE_COLUMNS, plane_set_spacing, set_table
 
 logger = logging.getLogger(__name__)
 
@@ -113,22 +112,16 @@ def analyse_config(config: Mapping | None) -> dict:
 def spacing_table(planes: pd.DataFrame, sets: pd.DataFrame, *, min_gap_m: float) -> pd.DataFrame:
     """One row per discontinuity position of each set along its mean normal.
 
+    Joints and their positions along the scanline through the site's reference point as
+    in :func:`jointmap.segment.pipeline.plane_set_spacing` (ISRM normal set spacing).
     ``position_m`` is measured along the set's mean normal from the first (lowest) position;
     ``spacing_m`` is the normal distance to the previous position (NaN for the first), so
     its mean per set equals ``sets.spacing_mean_m``.
     """
     rows = []
     for _, s in sets.iterrows():
-        sel = planes[planes["set_id"] == s["set_id"]]
-        cen = sel[["centroid_x", "centroid_y", "centroid_z"]].to_numpy(float)
         normal = dip_dipdir2normal(np.array([s["dip"]]), np.array([s["dip_direction"]]))[0]
-        pos = joint_positions_m(
-            cen - cen.mean(axis=0),
-            sel[["nx", "ny", "nz"]].to_numpy(float),
-            sel["area_m2"].to_numpy(float),
-            normal,
-            max_offset_m=min_gap_m,
-        )
+        pos = plane_set_spacing(planes, s["set_id"], normal, min_gap_m=min_gap_m).positions_m
         if len(pos) == 0:
             continue
         pos = pos - pos[0]

@@ -173,29 +173,41 @@ def _match_sets(truth_sets: pd.DataFrame, pred_sets: pd.DataFrame, max_deg: floa
     return pairs
 
 
-def seen_joint_spacing_m(
-    truth_facets: pd.DataFrame, set_id: int, mean_normal: np.ndarray, *, min_points: int
-) -> float:
-    """Truth spacing of one set restricted to the joints the scan saw.
+JOINT_COLUMNS = ("set_id", "joint_id", "n_points", "joint_nx", "joint_ny", "joint_nz", "joint_d")
 
-    The generator's truth (``jointmap.synth.truth``) groups facets by ``joint_id``, places
-    each joint at the area-weighted mean of ``m . centroid`` over its facets and counts
-    every listed facet, seen or not. This is the same definition over the facets with at
-    least ``min_points`` cloud points only, which is what any method working on the cloud
-    can recover. NaN with fewer than two seen joints or without the columns it needs.
+
+def seen_joint_spacing_m(
+    truth_facets: pd.DataFrame,
+    set_id: int,
+    mean_normal: np.ndarray,
+    ref_point: np.ndarray,
+    *,
+    min_points: int,
+) -> float:
+    """Truth ISRM normal set spacing of one set over the joints the scan saw.
+
+    The generator's definition (``jointmap.synth.truth``): each joint of the set with a
+    facet of at least ``min_points`` cloud points crosses the scanline through the site's
+    reference point x0 along the set mean normal m at t = -(d + n . x0) / (n . m), (n, d)
+    its joint plane (``joint_nx, joint_ny, joint_nz, joint_d``); the spacing is the mean
+    of the gaps between the sorted t. NaN with fewer than two seen joints or without the
+    columns it needs.
     """
-    need = {"set_id", "joint_id", "n_points", "area_m2", "centroid_x", "centroid_y"}
-    if not need.issubset(truth_facets.columns) or "centroid_z" not in truth_facets:
+    if not set(JOINT_COLUMNS).issubset(truth_facets.columns):
         return math.nan
     f = truth_facets[(truth_facets["set_id"] == set_id) & (truth_facets["n_points"] >= min_points)]
-    if f["joint_id"].nunique() < 2:
+    j = f.drop_duplicates("joint_id")
+    if len(j) < 2:
         return math.nan
-    c = f[["centroid_x", "centroid_y", "centroid_z"]].to_numpy(float)
+    n = j[["joint_nx", "joint_ny", "joint_nz"]].to_numpy(float)
     m = np.asarray(mean_normal, float)
-    t = (c - c.mean(axis=0)) @ (m / np.linalg.norm(m))
-    w = f["area_m2"].to_numpy(float)
-    g = pd.DataFrame({"j": f["joint_id"].to_numpy(), "tw": t * w, "w": w}).groupby("j").sum()
-    return float(np.diff(np.sort((g["tw"] / g["w"]).to_numpy())).mean())
+    m = m / np.linalg.norm(m)
+    nm = n @ m
+    ok = np.abs(nm) > 1e-6
+    t = -(j["joint_d"].to_numpy(float)[ok] + n[ok] @ np.asarray(ref_point, float)) / nm[ok]
+    if len(t) < 2:
+        return math.nan
+    return float(np.diff(np.sort(t)).mean())
 
 
 def evaluate_segmentation(
@@ -213,9 +225,15 @@ def evaluate_segmentation(
 ) -> dict:
     """Accuracy metrics of a segmentation against truth (the paper's Tables 6-8 columns).
 
-    Recall is over truth facets with at least ``min_points`` points; plane precision is the
-    share of predicted planes with at least ``min_points`` points that match a truth facet.
-    Relative errors are ``|pred - true| / true``, averaged over matches.
+    Recall is over the truth *set* facets (``set_id`` >= 0 where the column exists) with
+    at least ``min_points`` points; plane precision is the share of predicted planes with
+    at least ``min_points`` points that match a truth facet, a set facet or a random joint
+    (``set_id = -1``: a real discontinuity of no set, see ``jointmap.synth.truth``), so a
+    plane found on a random joint is no false positive. ``recall_all`` counts the random
+    joints too. Orientation, trace, JRC and aperture errors are over all matches (random
+    joints are measured like any discontinuity); set metrics are over the truth sets
+    (``set_id`` >= 0). Relative errors are ``|pred - true| / true``, averaged over
+    matches. Every method (ours, the baselines, CloudCompare) is scored by this function.
 
     Returns
     -------
@@ -226,15 +244,25 @@ def evaluate_segmentation(
         counts, and ``flags`` (reasons a figure could not be computed). With truth facets
         that carry ``set_id`` (and ``joint_id``, centroids, areas), also
         ``n_truth_sets_exposed`` (truth sets with at least ``min_set_facets`` facets of
-        ``min_points`` points: the sets the cloud can show), ``n_matched_exposed_sets``,
-        and ``spacing_rel_error_seen``: the spacing error against the truth definition
-        restricted to the seen joints (:func:`seen_joint_spacing_m`).
+        ``min_points`` points: the sets the cloud can show), ``n_matched_exposed_sets``.
+        ``spacing_rel_error`` is against the truth ISRM normal set spacing of the joints
+        the scan saw (:func:`seen_joint_spacing_m` at ``min_points``, where the truth has
+        joint planes and a reference point; else the truth table's ``spacing_mean_m``);
+        ``spacing_rel_error_all`` against every instance of the set in the model
+        (``spacing_all_m``).
     """
     m = match_planes(truth_facet, pred_plane, min_iou=min_iou)
     flags: list[str] = []
-    big_f = {f for f, n in m.facet_sizes.items() if n >= min_points}
+    big_all = {f for f, n in m.facet_sizes.items() if n >= min_points}
+    big_f = big_all
+    if "set_id" in truth_facets.columns:
+        random_ids = set(
+            truth_facets.loc[truth_facets["set_id"] < 0, "facet_id"].astype(int).tolist()
+        )
+        big_f = big_all - random_ids
     big_p = {p for p, n in m.plane_sizes.items() if n >= min_points}
     n_rec = sum(1 for f in m.facet_id if int(f) in big_f)
+    n_rec_all = sum(1 for f in m.facet_id if int(f) in big_all)
     n_prec = sum(1 for p in m.plane_id if int(p) in big_p)
     recall = n_rec / len(big_f) if big_f else math.nan
     precision = n_prec / len(big_p) if big_p else math.nan
@@ -255,6 +283,8 @@ def evaluate_segmentation(
         "min_iou": min_iou,
         "min_points": min_points,
         "recall": recall,
+        "recall_all": n_rec_all / len(big_all) if big_all else math.nan,
+        "n_random_facets_counted": len(big_all) - len(big_f),
         "precision": precision,
         "mean_iou": _mean(m.iou),
     }
@@ -307,14 +337,22 @@ def evaluate_segmentation(
         cnt = seen.groupby("set_id").size()
         exposed = {int(k) for k, v in cnt.items() if k >= 0 and v >= min_set_facets}
     if truth_sets is not None and pred_sets is not None:
+        if "set_id" in truth_sets.columns:
+            truth_sets = truth_sets[truth_sets["set_id"] >= 0]
         tnorm = _set_normals(truth_sets) if len(truth_sets) else np.zeros((0, 3))
+        has_ref = {"ref_x", "ref_y", "ref_z"}.issubset(truth_sets.columns)
         for i, j, ang in _match_sets(truth_sets, pred_sets, set_match_deg):
             ts, ps_ = truth_sets.iloc[i], pred_sets.iloc[j]
-            t_sp = float(ts.get("spacing_mean_m", math.nan))
             p_sp = float(ps_.get("spacing_mean_m", math.nan))
-            s_sp = seen_joint_spacing_m(
-                truth_facets, int(ts["set_id"]), tnorm[i], min_points=min_points
-            )
+            t_sp = math.nan
+            if has_ref:
+                ref = ts[["ref_x", "ref_y", "ref_z"]].to_numpy(float)
+                t_sp = seen_joint_spacing_m(
+                    truth_facets, int(ts["set_id"]), tnorm[i], ref, min_points=min_points
+                )
+            if not t_sp > 0:
+                t_sp = float(ts.get("spacing_mean_m", math.nan))
+            a_sp = float(ts.get("spacing_all_m", math.nan))
             per_set.append(
                 {
                     "truth_set_id": int(ts["set_id"]),
@@ -323,8 +361,8 @@ def evaluate_segmentation(
                     "spacing_true_m": t_sp,
                     "spacing_pred_m": p_sp,
                     "spacing_rel_error": abs(p_sp - t_sp) / t_sp if t_sp > 0 else math.nan,
-                    "spacing_true_seen_m": s_sp,
-                    "spacing_rel_error_seen": (abs(p_sp - s_sp) / s_sp if s_sp > 0 else math.nan),
+                    "spacing_true_all_m": a_sp,
+                    "spacing_rel_error_all": (abs(p_sp - a_sp) / a_sp if a_sp > 0 else math.nan),
                     "exposed": None if exposed is None else int(ts["set_id"]) in exposed,
                 }
             )
@@ -336,7 +374,7 @@ def evaluate_segmentation(
             out["n_matched_exposed_sets"] = sum(1 for s in per_set if s["exposed"])
     out["sets"] = per_set
     out["spacing_rel_error"] = _mean([s["spacing_rel_error"] for s in per_set])
-    out["spacing_rel_error_seen"] = _mean([s["spacing_rel_error_seen"] for s in per_set])
+    out["spacing_rel_error_all"] = _mean([s["spacing_rel_error_all"] for s in per_set])
     out["set_orientation_error_deg"] = _mean([s["orientation_error_deg"] for s in per_set])
     out["flags"] = flags
     logger.info(

@@ -1,18 +1,29 @@
 """Set spacing, frequency and RQD.
 
 Frame: x = East, y = North, z = Up, metres.
+
+Spacing is the ISRM (1978) "normal set spacing" (Priest & Hudson 1976): the mean gap
+between consecutive joints of a set along a scanline parallel to the set mean normal m,
+laid through the site's reference point x0 (:func:`reference_point_m`, the centroid of
+the points of all discontinuity planes). A joint is the group of coplanar planes of the
+set (:func:`joint_groups`); it crosses the scanline at t = n . (c - x0) / (n . m). The
+synthetic truth (``jointmap.synth.truth``) uses the same definition and convention.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 __all__ = [
-    "joint_positions_m",
     "set_positions_m",
     "set_spacing_m",
+    "reference_point_m",
+    "scanline_positions_m",
     "joint_groups",
-    "joint_spacing_m",
+    "SetSpacing",
+    "normal_set_spacing",
     "rqd_priest_hudson",
 ]
 
@@ -68,23 +79,94 @@ def set_spacing_m(
     return float(gaps.mean()), std, int(len(gaps))
 
 
+def reference_point_m(centroids_m: np.ndarray, n_points: np.ndarray) -> np.ndarray:
+    """The site's reference point x0: centroid of the points of all discontinuity planes.
+
+    Parameters
+    ----------
+    centroids_m : (P, 3) ndarray
+        Centroids of all planes of the site (every set and the unassigned ones), metres.
+    n_points : (P,) array_like
+        Points per plane (weights).
+
+    Returns
+    -------
+    (3,) ndarray
+        ``sum(n_i c_i) / sum(n_i)`` (plain mean when no weight is positive). The synthetic
+        truth uses the same convention over its facets' scanned points
+        (``jointmap.synth.truth.reference_point``).
+    """
+    c = np.asarray(centroids_m, dtype=np.float64).reshape(-1, 3)
+    if len(c) == 0:
+        return np.zeros(3)
+    w = np.asarray(n_points, dtype=np.float64).ravel()
+    w = np.where(np.isfinite(w) & (w > 0), w, 0.0)
+    if w.sum() <= 0:
+        return c.mean(axis=0)
+    return (w[:, None] * c).sum(axis=0) / w.sum()
+
+
+def scanline_positions_m(
+    centroids_m: np.ndarray, normals: np.ndarray, set_normal: np.ndarray, ref_point_m
+) -> np.ndarray:
+    """Where each plane crosses the scanline through ``ref_point_m`` along ``set_normal``.
+
+    t_i = n_i . (c_i - x0) / (n_i . m), metres along m from x0 (eq. 1): the offset of the
+    plane (n_i, through c_i) at the reference point, measured along the set mean normal m.
+    NaN where the plane is parallel to the scanline (|n . m| < 1e-6).
+    """
+    c = np.asarray(centroids_m, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    m = np.asarray(set_normal, dtype=np.float64)
+    m = m / np.linalg.norm(m)
+    nm = n @ m
+    num = np.einsum("ij,ij->i", n, c - np.asarray(ref_point_m, dtype=np.float64))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(np.abs(nm) > 1e-6, num / nm, np.nan)
+
+
+def _tilt_sigma_rad(rms_m: np.ndarray, extent_m: np.ndarray) -> np.ndarray:
+    """Standard uncertainty of a fitted plane's tilt (rad): a line fitted to residuals of
+    RMS r over a uniform extent L has slope error ~ sqrt(12) r / L; correlated residuals
+    (waviness) do not average down with the point count, so no 1/sqrt(N)."""
+    r = np.asarray(rms_m, dtype=np.float64)
+    L = np.asarray(extent_m, dtype=np.float64)
+    L = np.where(np.isfinite(L) & (L > 0), L, np.nan)
+    s = np.sqrt(12.0) * r / L
+    return np.where(np.isfinite(s), np.minimum(s, 0.5), 0.5)
+
+
 def joint_groups(
     centroids_m: np.ndarray,
     normals: np.ndarray,
+    rms_m: np.ndarray,
+    extent_m: np.ndarray,
     *,
+    min_offset_m: float = 0.0,
     max_angle_deg: float = 8.0,
-    max_offset_m: float = 0.05,
-    tilt_deg: float = 1.5,
+    n_sigma: float = 3.0,
 ) -> np.ndarray:
     """Group the planes of one set into joints: coplanar exposures of one discontinuity.
 
-    Two planes are one joint when their normals differ by at most ``max_angle_deg`` and
-    their centroids are coplanar: |n_ab . (c_b - c_a)| <= max(``max_offset_m``,
-    |c_b - c_a| sin(``tilt_deg``)), with n_ab the mean of the two normals (waviness tilts
-    each exposure by a few degrees, so the tolerance grows with their distance). The
-    relation is closed transitively (single linkage), so that pieces of one joint separated
-    by other blocks or persistence gaps are counted once, as a geologist counts joints
-    along a scanline.
+    Two planes a, b are one joint when (i) their normals differ by at most
+    ``n_sigma * sqrt(s_a^2 + s_b^2)`` (capped at ``max_angle_deg``), with s the tilt
+    uncertainty of each fit from its residual RMS r and extent L, s = sqrt(12) r / L
+    (eq. 1), and (ii) they are coplanar: |n_ab . (c_b - c_a)| <= max(``min_offset_m``,
+    ``n_sigma`` sqrt(r_a^2 + r_b^2 + |c_b - c_a|^2 (s_a^2 + s_b^2) / 4)) (eq. 2), n_ab the
+    mean of the two normals: the fit RMS (noise, roughness, waviness) plus the tilt error
+    extrapolated over the distance between the exposures. All tolerances follow from the
+    planes' own fit statistics. The relation is closed transitively (single linkage), so
+    pieces of one joint separated by other blocks or persistence gaps count once, as a
+    geologist counts joints along a scanline.
+
+    Parameters
+    ----------
+    centroids_m, normals : (P, 3) ndarray
+    rms_m : (P,) ndarray
+        Fit residual RMS of each plane, metres.
+    extent_m : (P,) ndarray
+        Extent of each exposure (trace length, metres; sqrt(area) is a fair substitute).
 
     Returns
     -------
@@ -99,85 +181,111 @@ def joint_groups(
     if p == 0:
         return np.zeros(0, np.int64)
     n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    r = np.nan_to_num(np.asarray(rms_m, dtype=np.float64).ravel(), nan=0.0)
+    s = _tilt_sigma_rad(r, extent_m)
+    s2 = s[:, None] ** 2 + s[None, :] ** 2
     dots = n @ n.T
-    cos_ok = np.abs(dots) >= np.cos(np.radians(max_angle_deg))
+    ang = np.arccos(np.clip(np.abs(dots), 0.0, 1.0))
+    ang_ok = ang <= np.minimum(n_sigma * np.sqrt(s2), np.radians(max_angle_deg))
     sgn = np.where(dots < 0, -1.0, 1.0)
     nab = n[:, None, :] + sgn[:, :, None] * n[None, :, :]
     nab /= np.maximum(np.linalg.norm(nab, axis=2, keepdims=True), 1e-12)
     dc = c[None, :, :] - c[:, None, :]
     off = np.abs(np.einsum("ijk,ijk->ij", nab, dc))
-    tol = np.maximum(max_offset_m, np.linalg.norm(dc, axis=2) * np.sin(np.radians(tilt_deg)))
-    link = cos_ok & (off <= tol)
+    dist2 = np.einsum("ijk,ijk->ij", dc, dc)
+    tol = n_sigma * np.sqrt(r[:, None] ** 2 + r[None, :] ** 2 + dist2 * s2 / 4.0)
+    link = ang_ok & (off <= np.maximum(tol, min_offset_m))
     _, lab = connected_components(link, directed=False)
     return lab.astype(np.int64)
 
 
-def joint_spacing_m(
+@dataclass(frozen=True)
+class SetSpacing:
+    """Normal set spacing of one set (metres; see :func:`normal_set_spacing`)."""
+
+    mean_m: float
+    std_m: float
+    frequency_per_m: float
+    n_gaps: int
+    n_joints: int
+    positions_m: np.ndarray  # (J,) sorted joint positions along the scanline
+
+
+def normal_set_spacing(
     centroids_m: np.ndarray,
     normals: np.ndarray,
-    areas_m2: np.ndarray,
+    rms_m: np.ndarray,
+    extent_m: np.ndarray,
     set_normal: np.ndarray,
+    ref_point_m: np.ndarray,
     *,
+    min_offset_m: float = 0.0,
     max_angle_deg: float = 8.0,
-    max_offset_m: float = 0.05,
-    tilt_deg: float = 1.5,
-) -> tuple[float, float, int, int]:
-    """Normal spacing of a set's joints (Liu et al. 2026, Table 2), joint by joint.
+    n_sigma: float = 3.0,
+) -> SetSpacing:
+    """ISRM (1978) normal set spacing of one set from its planes.
 
-    Planes are grouped into joints (:func:`joint_groups`); a joint's position is the
-    area-weighted mean of m . c over its planes (m: the set's mean unit normal, c: plane
-    centroids); spacing = differences of the sorted joint positions. This is the
-    definition of the synthetic truth (``jointmap.synth.truth``), restricted to the joints
-    the scan saw.
+    The set's planes are grouped into joints by coplanarity (:func:`joint_groups`); each
+    joint crosses the scanline through the site's reference point x0 parallel to the set
+    mean normal m at t = n . (c - x0) / (n . m) (:func:`scanline_positions_m`), averaged
+    over the joint's planes with inverse-variance weights 1 / (r^2 + |c - x0|^2 s^2)
+    (r: fit RMS, s: tilt uncertainty; eq. 1); the spacing is the mean of the gaps between
+    consecutive sorted positions (eq. 2), the frequency its inverse (Priest & Hudson 1976).
+
+    Parameters
+    ----------
+    centroids_m, normals : (P, 3) ndarray
+        The set's planes (centroids in the same frame as ``ref_point_m``).
+    rms_m, extent_m : (P,) ndarray
+        Fit RMS and exposure extent per plane (metres), for the tolerances.
+    set_normal : (3,) ndarray
+        Set mean normal m.
+    ref_point_m : (3,) ndarray
+        Reference point x0 (:func:`reference_point_m`).
 
     Returns
     -------
-    mean_m, std_m : float
-        NaN with fewer than two joints (std NaN with fewer than two gaps).
-    n_gaps, n_joints : int
+    SetSpacing
+        mean/std NaN with fewer than two joints (std NaN with fewer than two gaps),
+        frequency NaN where the mean is not positive.
+
+    References
+    ----------
+    .. [1] ISRM (1978). Suggested methods for the quantitative description of
+       discontinuities in rock masses. Int. J. Rock Mech. Min. Sci. 15, 319-368.
+       :DOI:`10.1016/0148-9062(78)91472-9`
+    .. [2] Priest, S. D., Hudson, J. A. (1976). Discontinuity spacings in rock.
+       Int. J. Rock Mech. Min. Sci. 13, 135-148. :DOI:`10.1016/0148-9062(76)90818-4`
     """
-    pos = joint_positions_m(
-        centroids_m,
+    c = np.asarray(centroids_m, dtype=np.float64).reshape(-1, 3)
+    nan = float("nan")
+    if len(c) == 0:
+        return SetSpacing(nan, nan, nan, 0, 0, np.zeros(0))
+    r = np.nan_to_num(np.asarray(rms_m, dtype=np.float64).ravel(), nan=0.0)
+    lab = joint_groups(
+        c,
         normals,
-        areas_m2,
-        set_normal,
+        r,
+        extent_m,
+        min_offset_m=min_offset_m,
         max_angle_deg=max_angle_deg,
-        max_offset_m=max_offset_m,
-        tilt_deg=tilt_deg,
+        n_sigma=n_sigma,
     )
-    nj = len(pos)
+    t = scanline_positions_m(c, normals, set_normal, ref_point_m)
+    s = _tilt_sigma_rad(r, extent_m)
+    d2 = ((c - np.asarray(ref_point_m, dtype=np.float64)) ** 2).sum(axis=1)
+    w = 1.0 / np.maximum(r**2 + d2 * s**2, 1e-12)
+    ok = np.isfinite(t)
+    nj = int(lab.max()) + 1
+    sw = np.bincount(lab[ok], w[ok], nj)
+    has = sw > 0
+    pos = np.sort((np.bincount(lab[ok], w[ok] * t[ok], nj)[has]) / sw[has])
     gaps = np.diff(pos)
     if len(gaps) == 0:
-        return float("nan"), float("nan"), 0, nj
-    std = float(np.std(gaps, ddof=1)) if len(gaps) > 1 else float("nan")
-    return float(gaps.mean()), std, int(len(gaps)), nj
-
-
-def joint_positions_m(
-    centroids_m: np.ndarray,
-    normals: np.ndarray,
-    areas_m2: np.ndarray,
-    set_normal: np.ndarray,
-    *,
-    max_angle_deg: float = 8.0,
-    max_offset_m: float = 0.05,
-    tilt_deg: float = 1.5,
-) -> np.ndarray:
-    """Sorted joint positions along the set normal (m): planes grouped by
-    :func:`joint_groups`, each joint at the area-weighted mean of m . c of its planes."""
-    c = np.asarray(centroids_m, dtype=np.float64).reshape(-1, 3)
-    if len(c) == 0:
-        return np.zeros(0)
-    m = np.asarray(set_normal, dtype=np.float64)
-    m = m / np.linalg.norm(m)
-    a = np.asarray(areas_m2, dtype=np.float64).ravel()
-    a = np.where(np.isfinite(a) & (a > 0), a, 1e-6)
-    lab = joint_groups(
-        c, normals, max_angle_deg=max_angle_deg, max_offset_m=max_offset_m, tilt_deg=tilt_deg
-    )
-    nj = int(lab.max()) + 1
-    t = c @ m
-    return np.sort(np.bincount(lab, a * t, nj) / np.bincount(lab, a, nj))
+        return SetSpacing(nan, nan, nan, 0, len(pos), pos)
+    mean = float(gaps.mean())
+    std = float(np.std(gaps, ddof=1)) if len(gaps) > 1 else nan
+    return SetSpacing(mean, std, 1.0 / mean if mean > 0 else nan, len(gaps), len(pos), pos)
 
 
 def rqd_priest_hudson(frequency_per_m: np.ndarray) -> np.ndarray:

@@ -21,10 +21,12 @@ Method (improving on Liu et al. 2026, Sec. 2.3.2):
    region growth into edge points, merging of touching coplanar exposures, carry-back to
    all points by a plane distance test; fragments under ``min_plane_points`` and the
    scanned ground (near-horizontal planes at the cloud's base) are dropped.
-5. Sets: density peaks of the plane poles (one pole per plane), planes
-   assigned to the nearest set mean within ``plane_assign_max_deg``.
+5. Sets: density peaks of the plane poles (one pole per plane, the coplanar exposures of
+   one joint sharing one unit of weight), planes assigned to the nearest set mean within
+   ``plane_assign_max_deg``.
 6. Parameters per plane and per set (module :mod:`jointmap.params`); set spacing counts
-   coplanar planes of a set as one joint (:func:`jointmap.params.spacing.joint_spacing_m`).
+   coplanar planes of a set as one joint, along a scanline through the site's reference
+   point (:func:`jointmap.params.spacing.normal_set_spacing`).
 """
 
 from __future__ import annotations
@@ -43,7 +45,12 @@ from jointmap.params.aperture import pair_apertures_m
 from jointmap.params.fisher import fisher_stats
 from jointmap.params.orientation import dip_dipdir2normal, normal2dip_dipdir
 from jointmap.params.roughness import jrc_from_z2, local_rms_m, plane_z2
-from jointmap.params.spacing import joint_spacing_m, rqd_priest_hudson
+from jointmap.params.spacing import (
+    SetSpacing,
+    normal_set_spacing,
+    reference_point_m,
+    rqd_priest_hudson,
+)
 from jointmap.params.trace import (
     face_trace_length_m,
     footprint_area_m2,
@@ -148,7 +155,8 @@ class SegmentConfig:
         ``plane_min_set_planes`` planes lie within ``plane_assign_max_deg`` of its mean
         (a sparse set of low Fisher K spreads wider than the cone).
     plane_min_set_planes : int
-        Fewest planes a set may have.
+        Fewest planes a set may have, counting the coplanar exposures of one joint once
+        (:func:`joint_pole_weights`).
     plane_assign_max_deg : float
         A plane belongs to the nearest set mean within this angle, else set_id -1.
     max_planes_per_exposure : int
@@ -486,8 +494,49 @@ def _connected_parts(idx, knn_idx, knn_dist, radius_m, m):
     return [idx[part] for part in np.split(o, cuts)]
 
 
-def plane_level_sets(normals: np.ndarray, counts: np.ndarray, cfg: SegmentConfig) -> np.ndarray:
-    """Sets of planes: density peaks of the plane poles (weights ``cfg.plane_pole_weight``).
+def joint_pole_weights(
+    normals: np.ndarray,
+    centroids_m: np.ndarray,
+    rms_m: np.ndarray,
+    extent_m: np.ndarray,
+    *,
+    max_angle_deg: float,
+) -> np.ndarray:
+    """Pole weights that count each joint once: 1 / (number of planes of its joint).
+
+    Coplanar planes (:func:`jointmap.params.spacing.joint_groups`, tolerances from each
+    plane's fit RMS and extent) are exposures of one discontinuity; on a field stereonet a
+    persistent joint seen in several places is one measurement, not several, so its
+    exposures share one unit of weight and a joint with many exposures does not form a
+    spurious density peak of its own.
+    """
+    from jointmap.params.spacing import joint_groups
+
+    n = np.asarray(normals, float)
+    w = np.ones(len(n))
+    ok = np.isfinite(n[:, 0]) if len(n) else np.zeros(0, bool)
+    if ok.sum() < 2:
+        return w
+    lab = joint_groups(
+        np.asarray(centroids_m, float)[ok],
+        n[ok],
+        np.asarray(rms_m, float)[ok],
+        np.asarray(extent_m, float)[ok],
+        max_angle_deg=max_angle_deg,
+    )
+    w[ok] = 1.0 / np.bincount(lab)[lab]
+    return w
+
+
+def plane_level_sets(
+    normals: np.ndarray,
+    counts: np.ndarray,
+    cfg: SegmentConfig,
+    *,
+    joint_weights: np.ndarray | None = None,
+) -> np.ndarray:
+    """Sets of planes: density peaks of the plane poles (weights ``cfg.plane_pole_weight``,
+    times ``joint_weights`` where given: :func:`joint_pole_weights`).
 
     Returns
     -------
@@ -499,6 +548,13 @@ def plane_level_sets(normals: np.ndarray, counts: np.ndarray, cfg: SegmentConfig
     ok = np.isfinite(normals[:, 0]) if len(normals) else np.zeros(0, bool)
     if not ok.any():
         return out
+    wts = (
+        np.sqrt(np.asarray(counts, float)[ok])
+        if cfg.plane_pole_weight == "sqrt"
+        else np.ones(int(ok.sum()))
+    )
+    if joint_weights is not None:
+        wts = wts * np.asarray(joint_weights, float)[ok]
     model = find_sets(
         normals[ok],
         kde_cone_deg=cfg.plane_kde_cone_deg,
@@ -507,11 +563,7 @@ def plane_level_sets(normals: np.ndarray, counts: np.ndarray, cfg: SegmentConfig
         assign_max_deg=cfg.plane_assign_max_deg,
         max_sets=cfg.max_sets,
         rng=cfg.seed,
-        weights=(
-            np.sqrt(np.asarray(counts, float)[ok])
-            if cfg.plane_pole_weight == "sqrt"
-            else np.ones(int(ok.sum()))
-        ),
+        weights=wts,
         min_peak_share=cfg.plane_min_peak_share,
         min_set_count=cfg.plane_min_set_planes,
     )
@@ -522,12 +574,21 @@ def plane_level_sets(normals: np.ndarray, counts: np.ndarray, cfg: SegmentConfig
     return out
 
 
-def sets_in_plane_order(pn, cntp, cfg, flags: dict, warn: list):
+def sets_in_plane_order(
+    pn, cntp, cfg, flags: dict, warn: list, *, cen=None, rms=None, spacing_m=None
+):
     """Sets from the planes' poles (:func:`plane_level_sets`) and the plane order used in
     the outputs: by set (unset last), then by size. Returns ``(set per plane in the new
     order, srt, re)`` with ``new = old[srt]`` and ``re[old_id] = new_id``; records
-    ``n_sets`` (and a ``no_sets`` reason and warning) in ``flags`` / ``warn``."""
-    psets = plane_level_sets(pn, cntp, cfg)
+    ``n_sets`` (and a ``no_sets`` reason and warning) in ``flags`` / ``warn``. With the
+    planes' centroids ``cen``, fit RMS ``rms`` and the point spacing, each joint (coplanar
+    planes) weighs once (:func:`joint_pole_weights`, extent ~ sqrt(points) x spacing)."""
+    jw = None
+    if cen is not None and rms is not None and spacing_m is not None and len(pn) > 1:
+        ext = np.sqrt(np.maximum(np.asarray(cntp, float), 1.0)) * float(spacing_m)
+        jw = joint_pole_weights(pn, cen, rms, ext, max_angle_deg=cfg.merge_angle_deg)
+        flags["n_joints_for_sets"] = int(round(float(jw[np.isfinite(jw)].sum())))
+    psets = plane_level_sets(pn, cntp, cfg, joint_weights=jw)
     flags["n_sets"] = int(psets.max()) + 1 if len(psets) and psets.max() >= 0 else 0
     if flags["n_sets"] == 0:
         flags["reasons"].append("no_sets")
@@ -862,7 +923,7 @@ def segment_cloud(
     lab = np.where(lab >= 0, new_id[np.maximum(lab, 0)], -1)
     pn, pd_, cen, rms, cntp = moments_fit(p, lab, len(kept))
     # ---- 5. sets from the planes' poles ------------------------------------------------
-    psets, srt, re = sets_in_plane_order(pn, cntp, cfg, flags, warn)
+    psets, srt, re = sets_in_plane_order(pn, cntp, cfg, flags, warn, cen=cen, rms=rms, spacing_m=sp)
     lab = np.where(lab >= 0, re[np.maximum(lab, 0)], -1)
     pn, pd_, cen, rms, cntp = pn[srt], pd_[srt], cen[srt], rms[srt], cntp[srt]
     band_f = band_f[kept]
@@ -892,12 +953,26 @@ def segment_cloud(
     return finish(planes, sets)
 
 
-def _plane_table(p, lab, pn, pd_, cen, rms, cntp, psets, roi_act, origin, sp, cfg):
-    n_pl = len(pn)
+def _points_of_planes(p, lab, roi_act, n_pl):
+    """(points, roi ids) of planes 0 .. n_pl - 1 in turn, each plane's rows in input order."""
     order = np.argsort(lab, kind="stable")
     ls = lab[order]
     starts = np.searchsorted(ls, np.arange(n_pl))
     ends = np.searchsorted(ls, np.arange(n_pl), side="right")
+    for s, e in zip(starts, ends, strict=True):
+        idx = order[s:e]
+        yield p[idx], roi_act[idx]
+
+
+def _plane_table(
+    p, lab, pn, pd_, cen, rms, cntp, psets, roi_act, origin, sp, cfg, *, plane_points=None
+):
+    """Plane table; ``plane_points`` (optional) yields (points, roi ids) per plane in
+    plane-id order instead of gathering them from ``p`` / ``lab`` / ``roi_act`` (the tiled
+    path streams them, :mod:`jointmap.segment.tiling`)."""
+    n_pl = len(pn)
+    if plane_points is None:
+        plane_points = _points_of_planes(p, lab, roi_act, n_pl)
     dip, dd = normal2dip_dipdir(pn)
     slope_n = None
     if cfg.slope_dip_deg is not None and cfg.slope_dip_direction_deg is not None:
@@ -915,11 +990,9 @@ def _plane_table(p, lab, pn, pd_, cen, rms, cntp, psets, roi_act, origin, sp, cf
     }
     roi_pl = np.full(n_pl, -1, np.int64)
     xyz_list = []
-    for i in range(n_pl):
+    for i, (q, r) in enumerate(plane_points):
         if i and i % 200 == 0:
             logger.info("parameters of plane %d / %d", i, n_pl)
-        idx = order[starts[i] : ends[i]]
-        q = p[idx]
         xyz_list.append(q if len(q) <= 20000 else q[:: len(q) // 20000 + 1])
         uv, wres = project_to_plane(q, pn[i], cen[i])
         cols["trace_length_m"][i] = trace_length_m(uv)
@@ -935,7 +1008,6 @@ def _plane_table(p, lab, pn, pd_, cen, rms, cntp, psets, roi_act, origin, sp, cf
         cols["z2"][i] = plane_z2(
             uv, wres, dx_m=cfg.roughness_step_spacings * sp, window_m=cfg.roughness_window_m
         )
-        r = roi_act[idx]
         r = r[r >= 0]
         if len(r):
             roi_pl[i] = np.bincount(r).argmax()
@@ -981,15 +1053,49 @@ def _jrc_scaled(z2: np.ndarray, dx_m: float, cfg: SegmentConfig) -> np.ndarray:
     return jrc_from_z2(z2 * scale)
 
 
+def plane_set_spacing(
+    planes: pd.DataFrame,
+    set_id: int,
+    set_normal: np.ndarray,
+    *,
+    min_gap_m: float,
+    joint_angle_deg: float = 8.0,
+) -> SetSpacing:
+    """ISRM normal set spacing of set ``set_id`` from a plane table.
+
+    :func:`jointmap.params.spacing.normal_set_spacing` over the set's planes, with the
+    site's reference point x0 = the point-weighted centroid of *all* planes of the table
+    (:func:`jointmap.params.spacing.reference_point_m`); joints are coplanar planes within
+    tolerances from each plane's fit RMS and extent (trace length, else sqrt(area)),
+    ``min_gap_m`` the smallest offset tolerance and ``joint_angle_deg`` the largest angle.
+    """
+    allc = planes[["centroid_x", "centroid_y", "centroid_z"]].to_numpy(float)
+    x0 = reference_point_m(allc, planes["n_points"].to_numpy(float))
+    sel = planes[planes["set_id"] == set_id]
+    ext = sel["trace_length_m"].to_numpy(float)
+    ext = np.where(np.isfinite(ext) & (ext > 0), ext, np.sqrt(sel["area_m2"].to_numpy(float)))
+    cen = sel[["centroid_x", "centroid_y", "centroid_z"]].to_numpy(float) - x0
+    return normal_set_spacing(
+        cen,
+        sel[["nx", "ny", "nz"]].to_numpy(float),
+        sel["rms_m"].to_numpy(float),
+        ext,
+        set_normal,
+        np.zeros(3),
+        min_offset_m=min_gap_m,
+        max_angle_deg=joint_angle_deg,
+    )
+
+
 def set_table(
     planes: pd.DataFrame, *, min_gap_m: float, joint_angle_deg: float = 8.0
 ) -> pd.DataFrame:
     """Per-set statistics from a plane table (DESIGN.md sets.parquet + frequency, RQD).
 
-    Fisher mean, K and alpha95 of the set's plane normals (Fisher 1953); spacing = mean
-    normal distance between adjacent joints (:func:`jointmap.params.spacing.joint_spacing_m`:
-    planes within ``joint_angle_deg`` and ``min_gap_m`` of each other's plane are one joint,
-    whose position is the area-weighted mean over its planes); frequency = 1 / spacing;
+    Fisher mean, K and alpha95 of the set's plane normals (Fisher 1953); spacing = ISRM
+    (1978) normal set spacing, the mean gap between consecutive joints along a scanline
+    parallel to the set mean normal through the site's reference point
+    (:func:`plane_set_spacing`); frequency = 1 / spacing;
     ``rqd_pct`` from the total frequency of all sets (Priest & Hudson 1976), the same on
     every row.
     """
@@ -1000,16 +1106,10 @@ def set_table(
         nrm = sel[["nx", "ny", "nz"]].to_numpy()
         fs = fisher_stats(nrm)
         mean = fs.mean_normal
-        cen = sel[["centroid_x", "centroid_y", "centroid_z"]].to_numpy()
-        cen = cen - cen.mean(axis=0)
-        sm, sd, _, _ = joint_spacing_m(
-            cen,
-            nrm,
-            sel["area_m2"].to_numpy(),
-            mean,
-            max_angle_deg=joint_angle_deg,
-            max_offset_m=min_gap_m,
+        ss = plane_set_spacing(
+            planes, s, mean, min_gap_m=min_gap_m, joint_angle_deg=joint_angle_deg
         )
+        sm, sd = ss.mean_m, ss.std_m
         dip, dd = normal2dip_dipdir(mean)
         rows.append(
             {

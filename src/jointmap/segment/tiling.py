@@ -5,25 +5,31 @@ Frame: the cloud's projected CRS, x = East, y = North, z = Up, metres (DESIGN.md
 The cloud is split on a square grid in plan (x / y). Each tile's *core* is one grid cell;
 its *extended* region adds ``overlap_m`` on every side. Every tile is segmented by
 :func:`jointmap.segment.pipeline.segment_cloud` on its extended points (so normals, exposures
-and planes near a core border see their neighbours across it), with the cloud-wide median
-spacing. Then:
+and planes near a core border see their neighbours across it), with the spacing and the
+working voxel of the whole cloud (:func:`working_voxel_m`: the voxel the untiled run would
+pick, so every tile works at the untiled resolution and neighbourhood size). Then:
 
 1. each point takes the plane of the tile whose core contains it (tiles whose core holds
    fewer than max(``min_points``, 1 % of the fullest core) points, e.g. stray far returns,
    are not segmented: their points take the plane a neighbouring tile gave them in its
    overlap);
-2. planes of neighbouring tiles are merged where they are one surface: in the overlap, the
-   plane a of tile A and the plane b that b's own tile gave to the same points share at
-   least ``SHARE_MIN`` of the smaller of the two point counts there (``SHARED_MIN_POINTS`` at
-   least), and their normals differ by at most ``merge_angle_deg``;
+2. planes of neighbouring tiles are merged where they are one surface: among the points of
+   tile A's overlap that tile B owns, the plane a that A gave them and the plane b that B
+   gave them share at least ``SHARE_MIN`` of the smaller of a's and b's counts there
+   (``SHARED_MIN_POINTS`` at least), their normals differ by at most ``merge_angle_deg``,
+   and each plane pairs with at most one plane of that neighbour, the one sharing most
+   points (:func:`border_merge_pairs`, evaluated as soon as both tiles are done);
 3. on the merged planes, over the whole cloud: least-squares planes, fragments under
    ``min_plane_points`` and the scanned ground dropped (cloud-wide elevation band, as in the
    untiled run), sets from the poles of all planes
    (:func:`jointmap.segment.pipeline.plane_level_sets`, so set ids are global), per-plane and
    per-set parameters.
 
-Only one tile's neighbour graph and working arrays exist at a time; cloud-wide arrays are
-per-point labels, normals and the coordinates themselves.
+Memory: one tile's neighbour graph and working arrays exist at a time. Cloud-wide arrays are
+the input coordinates, the per-point result (``plane_id`` int32, ``set_id`` int16,
+``roi_id`` int32, ``normals`` float32) and the owning tile (uint16); the overlap labels of a
+finished tile are kept only until its neighbour is done (tiles run along the grid's long
+axis), and every cloud-wide step after the tiles streams in chunks of ``CHUNK`` rows.
 """
 
 from __future__ import annotations
@@ -59,6 +65,7 @@ __all__ = [
     "auto_overlap_m",
     "make_grid",
     "border_merge_pairs",
+    "working_voxel_m",
     "segment_tiled",
 ]
 
@@ -66,6 +73,7 @@ logger = logging.getLogger(__name__)
 
 SHARE_MIN = 0.5
 SHARED_MIN_POINTS = 10
+CHUNK = 2_000_000  # rows per chunk of the cloud-wide steps
 
 
 @dataclass(frozen=True)
@@ -95,16 +103,27 @@ class TileGrid:
     def n_tiles(self) -> int:
         return self.nx * self.ny
 
-    def tile_of(self, xy: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
-        """(N,) int32 tile index (ix + nx * iy) of the core holding each point (computed in
-        chunks, so the temporaries stay small for large clouds)."""
-        out = np.empty(len(xy), np.int32)
+    def tile_of(self, xy: np.ndarray, chunk: int = 2_000_000, dtype=np.int32) -> np.ndarray:
+        """(N,) tile index (ix + nx * iy) of the core holding each point, as ``dtype``
+        (computed in chunks, so the temporaries stay small for large clouds)."""
+        if self.n_tiles - 1 > np.iinfo(dtype).max:
+            raise ValueError(f"{self.n_tiles} tiles do not fit dtype {np.dtype(dtype)}")
+        out = np.empty(len(xy), dtype)
         for a in range(0, len(xy), chunk):
             q = xy[a : a + chunk]
-            ix = np.clip((q[:, 0] - self.x0) // self.size_m, 0, self.nx - 1).astype(np.int32)
-            iy = np.clip((q[:, 1] - self.y0) // self.size_m, 0, self.ny - 1).astype(np.int32)
-            out[a : a + chunk] = ix + np.int32(self.nx) * iy
+            ix = np.clip((q[:, 0] - self.x0) // self.size_m, 0, self.nx - 1).astype(np.int64)
+            iy = np.clip((q[:, 1] - self.y0) // self.size_m, 0, self.ny - 1).astype(np.int64)
+            out[a : a + chunk] = ix + self.nx * iy
         return out
+
+    def extended_rows(self, xy: np.ndarray, t: int, chunk: int = 2_000_000) -> np.ndarray:
+        """Sorted row indices (int64) of the points in tile ``t``'s extended region
+        (:meth:`extended_mask`, evaluated in chunks: no cloud-sized temporary)."""
+        parts = [
+            np.flatnonzero(self.extended_mask(xy[a : a + chunk], t)) + a
+            for a in range(0, len(xy), chunk)
+        ]
+        return np.concatenate(parts) if parts else np.zeros(0, np.int64)
 
     def extended_mask(self, xy: np.ndarray, t: int) -> np.ndarray:
         """(N,) bool: points in tile ``t``'s core or overlap margin."""
@@ -201,6 +220,7 @@ def border_merge_pairs(
     max_angle_deg: float,
     share_min: float = SHARE_MIN,
     shared_min_points: int = SHARED_MIN_POINTS,
+    one_to_one: bool = True,
 ) -> np.ndarray:
     """Pairs of global plane ids that are one surface across a tile border.
 
@@ -216,13 +236,19 @@ def border_merge_pairs(
     normals : (P, 3) ndarray
         Unit normal of every global plane id.
     max_angle_deg : float
+    one_to_one : bool
+        Keep at most one pair per plane (greedily, most shared points first), so a plane
+        that one tile saw as one surface cannot chain two distinct planes of the other
+        tile (e.g. two facets of one set a few degrees apart) into one. Call once per pair
+        of tiles (the tiled run does).
 
     Returns
     -------
     (K, 2) int64 ndarray
         Pairs (a, b) to merge: ``shared(a, b) >= share_min x min(n_a, n_b)`` and at least
         ``shared_min_points``, where n_a is a's point count among these points owned by b's
-        tile and n_b is b's count among them, and the normals within ``max_angle_deg``.
+        tile and n_b is b's count among all the points given, and the normals within
+        ``max_angle_deg``.
     """
     a = np.asarray(tile_label, np.int64)
     b = np.asarray(owner_label, np.int64)
@@ -247,7 +273,20 @@ def border_merge_pairs(
     ok = (cab >= share_min * np.minimum(na, nb)) & (cab >= shared_min_points)
     cosang = np.abs(np.einsum("ij,ij->i", normals[pa], normals[pb]))
     ok &= cosang >= np.cos(np.radians(max_angle_deg))
-    return np.stack([pa[ok], pb[ok]], axis=1)
+    pa, pb, cab = pa[ok], pb[ok], cab[ok]
+    if one_to_one and len(pa):
+        # each plane pairs with at most one plane across this border, the one sharing most
+        order = np.lexsort((pb, pa, -cab))
+        used_a, used_b, keep = set(), set(), []
+        for i in order:
+            if int(pa[i]) in used_a or int(pb[i]) in used_b:
+                continue
+            used_a.add(int(pa[i]))
+            used_b.add(int(pb[i]))
+            keep.append(i)
+        keep = np.sort(np.array(keep, np.int64))
+        pa, pb = pa[keep], pb[keep]
+    return np.stack([pa, pb], axis=1)
 
 
 def _peak_rss_mb() -> float:
@@ -255,34 +294,112 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-class _ShiftedRows:
-    """Rows ``rows`` of ``xyz`` minus ``origin``, gathered on indexing (no full copy)."""
-
-    def __init__(self, xyz: np.ndarray, rows: np.ndarray, origin: np.ndarray):
-        self.xyz, self.rows, self.origin = xyz, rows, origin
-
-    def __len__(self) -> int:
-        return len(self.rows)
-
-    def __getitem__(self, idx) -> np.ndarray:
-        return self.xyz[self.rows[idx]] - self.origin
+def _chunks(n: int, chunk: int = CHUNK):
+    for a in range(0, n, chunk):
+        yield a, min(a + chunk, n)
 
 
-def _moments(pts: _ShiftedRows, lab: np.ndarray, n_labels: int, chunk: int = 2_000_000):
-    """:func:`jointmap.segment.planes.moments_fit` of ``pts`` (all labelled), in chunks of
-    ``chunk`` points (two passes: centroids, then centred second moments)."""
-    cnt = np.bincount(lab, minlength=n_labels).astype(np.float64)
-    safe = np.maximum(cnt, 1)
+def _finite_rows(xyz: np.ndarray) -> np.ndarray:
+    """(N,) bool: rows with three finite coordinates (chunked, no (N, 3) temporary)."""
+    out = np.empty(len(xyz), bool)
+    for a, b in _chunks(len(xyz)):
+        out[a:b] = np.isfinite(xyz[a:b]).all(axis=1)
+    return out
+
+
+def _extent(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for a, b in _chunks(len(p)):
+        lo = np.minimum(lo, p[a:b].min(axis=0))
+        hi = np.maximum(hi, p[a:b].max(axis=0))
+    return lo, hi
+
+
+def working_voxel_m(
+    p: np.ndarray,
+    owner: np.ndarray,
+    tiles: Sequence[int],
+    spacing_m: float,
+    cfg: SegmentConfig,
+) -> tuple[float, int]:
+    """The working voxel :func:`segment_cloud` would pick for the whole cloud ``p``.
+
+    The same rule as the untiled run (start at ``voxel_spacings`` x spacing, grow by
+    1.05 sqrt(M / ``max_working_points``) until the M occupied voxels are at most
+    ``max_working_points``, at most 6 rounds), with M counted group by group on one voxel
+    grid anchored at the cloud's minimum: the core of each tile in ``tiles`` (the dense
+    ones), and all other points together (sparse tiles: stray returns). Memory is bounded by
+    one core; a voxel cut by a core border counts once per core (a small overcount).
+
+    Parameters
+    ----------
+    p : (N, 3) float64 ndarray
+    owner : (N,) int ndarray
+        Owning tile of each point.
+    tiles : sequence of int
+        Tiles counted one by one.
+    spacing_m : float
+    cfg : SegmentConfig
+
+    Returns
+    -------
+    voxel_m : float
+    n_working : int
+        Occupied voxels (working points of the whole cloud) at ``voxel_m``.
+    """
+    lo, hi = _extent(p)
+    tiles = [int(t) for t in tiles]
+    listed = np.zeros(int(owner.max()) + 1 if len(owner) else 1, bool)
+    listed[tiles] = True
+
+    def groups():
+        for t in tiles:
+            yield np.flatnonzero(owner == t)
+        yield np.concatenate(
+            [np.flatnonzero(~listed[owner[a:b]]) + a for a, b in _chunks(len(owner))]
+            or [np.zeros(0, np.int64)]
+        )
+
+    voxel = cfg.voxel_spacings * spacing_m
+    n_w = 0
+    for _ in range(6):
+        dims = np.floor((hi - lo) / voxel).astype(np.int64) + 1
+        n_w = 0
+        for rows in groups():
+            if not len(rows):
+                continue
+            ijk = np.floor((p[rows] - lo) / voxel).astype(np.int64)
+            n_w += np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]).size
+            del ijk
+        if n_w <= cfg.max_working_points:
+            break
+        voxel *= 1.05 * np.sqrt(n_w / cfg.max_working_points)
+    return float(voxel), int(n_w)
+
+
+def _moments(p, lab, n_labels: int, origin: np.ndarray):
+    """:func:`jointmap.segment.planes.moments_fit` of the labelled rows of ``p`` (label
+    ``lab`` >= 0; coordinates minus ``origin``), streamed in chunks of rows (two passes:
+    centroids, then centred second moments); no cloud-sized temporary."""
+    cnt = np.zeros(n_labels)
     s1 = np.zeros((n_labels, 3))
-    for a in range(0, len(lab), chunk):
-        q, lb = pts[slice(a, a + chunk)], lab[a : a + chunk]
+    for a, b in _chunks(len(lab)):
+        lb = lab[a:b]
+        m = lb >= 0
+        lb = lb[m]
+        q = p[a:b][m] - origin
+        cnt += np.bincount(lb, minlength=n_labels)
         for k in range(3):
             s1[:, k] += np.bincount(lb, q[:, k], n_labels)
+    safe = np.maximum(cnt, 1)
     cen = s1 / safe[:, None]
     cov = np.zeros((n_labels, 3, 3))
-    for a in range(0, len(lab), chunk):
-        lb = lab[a : a + chunk]
-        q = pts[slice(a, a + chunk)] - cen[lb]
+    for a, b in _chunks(len(lab)):
+        lb = lab[a:b]
+        m = lb >= 0
+        lb = lb[m]
+        q = p[a:b][m] - origin - cen[lb]
         for i in range(3):
             for j in range(i, 3):
                 cov[:, i, j] += np.bincount(lb, q[:, i] * q[:, j], n_labels)
@@ -299,6 +416,53 @@ def _moments(pts: _ShiftedRows, lab: np.ndarray, n_labels: int, chunk: int = 2_0
     return nrm, d, cen, rms, cnt
 
 
+def _relabel(lab: np.ndarray, new_id: np.ndarray) -> None:
+    """In place, chunk by chunk: ``lab = new_id[lab]`` where ``lab`` >= 0."""
+    for a, b in _chunks(len(lab)):
+        v = lab[a:b]
+        m = v >= 0
+        v[m] = new_id[v[m]]
+
+
+def _points_by_plane(p, lab, roi_rows, origin, cntp, budget: int):
+    """(q, roi) of plane 0, 1, ... in turn: q the plane's points minus ``origin`` in input
+    order, roi their ROI ids (``roi_rows(rows)``). Planes are gathered in batches of at most
+    ``budget`` points (a larger plane alone) by one chunked scan of ``lab`` per batch, so
+    no cloud-sized index or sort exists."""
+    n_pl = len(cntp)
+    cum = np.cumsum(cntp)
+    i0 = 0
+    while i0 < n_pl:
+        base = cum[i0 - 1] if i0 else 0
+        i1 = max(i0 + 1, int(np.searchsorted(cum, base + budget, side="right")))
+        rows, labs = [], []
+        for a, b in _chunks(len(lab)):
+            v = lab[a:b]
+            r = np.flatnonzero((v >= i0) & (v < i1))
+            rows.append(r + a)
+            labs.append(v[r])
+        rows, labs = np.concatenate(rows), np.concatenate(labs)
+        o = np.argsort(labs, kind="stable")
+        rows, labs = rows[o], labs[o]
+        ids = np.arange(i0, i1)
+        starts = np.searchsorted(labs, ids)
+        ends = np.searchsorted(labs, ids, side="right")
+        del o, labs
+        for s, e in zip(starts, ends, strict=True):
+            r = rows[s:e]
+            yield p[r] - origin, roi_rows(r)
+        del rows
+        i0 = i1
+
+
+def _tile_order(grid: TileGrid, tiles: np.ndarray) -> list[int]:
+    """Tiles along the grid's long axis, the short axis inner: a border strip waits for
+    its second tile at most about one short-axis column (pending overlap stays bounded)."""
+    ix, iy = tiles % grid.nx, tiles // grid.nx
+    key = np.lexsort((iy, ix)) if grid.nx >= grid.ny else np.lexsort((ix, iy))
+    return [int(t) for t in tiles[key]]
+
+
 def segment_tiled(
     xyz: np.ndarray,
     *,
@@ -307,6 +471,7 @@ def segment_tiled(
     spacing_m: float | None = None,
     tile_size_m: float | None = None,
     overlap_m: float | None = None,
+    voxel_m: float | None = None,
 ) -> SegmentResult:
     """Segment a large cloud tile by tile; same outputs as
     :func:`jointmap.segment.pipeline.segment_cloud` (see the module docstring).
@@ -322,40 +487,61 @@ def segment_tiled(
         ``tile_size_m`` / ``tile_overlap_m`` / ``tile_points`` are used unless the keyword
         arguments below are given.
     spacing_m : float, optional
-        Median point spacing (estimated on the whole cloud when None).
+        Median point spacing (estimated on the three fullest tile cores when None).
     tile_size_m, overlap_m : float, optional
         Tile edge and overlap margin, metres; None: from the config, else automatic
         (:func:`auto_tile_size_m`, :func:`auto_overlap_m`).
+    voxel_m : float, optional
+        Working voxel of every tile; None: the one the untiled run would use on the whole
+        cloud (:func:`working_voxel_m`), so every tile works at the untiled resolution.
+
+    Notes
+    -----
+    Memory: besides one tile's working arrays, the cloud-wide arrays are the input
+    coordinates, the result (``plane_id`` int32, ``set_id`` int16, ``roi_id`` int32,
+    ``normals`` float32: 22 bytes per point), the owning tile of each point (uint16 up to
+    65 535 tiles) and, in ROI mode or with non-finite rows, the segmented rows and their
+    coordinates. Every cloud-wide step after the tiles streams in chunks of ``CHUNK`` rows.
     """
     cfg = config or SegmentConfig()
     t0 = time.perf_counter()
     xyz = np.asarray(xyz)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise ValueError(f"xyz must have shape (N, 3), got {xyz.shape}")
+    if voxel_m is not None and not voxel_m > 0:
+        raise ValueError(f"voxel_m must be > 0, got {voxel_m}")
     xyz = xyz.astype(np.float64, copy=False)
     n_all = len(xyz)
     active, roi_all, empty_rois = roi_union(rois, n_all)
-    finite = np.isfinite(xyz).all(axis=1)
-    act = np.flatnonzero(active & finite)
+    finite = _finite_rows(xyz)
+    n_bad = n_all - int(np.count_nonzero(finite))
+    active &= finite
+    del finite
+    n_act = int(np.count_nonzero(active))
     warn: list[str] = []
     reasons: list[str] = []
     if empty_rois:
         reasons.append("empty_rois")
         warn.append(f"{len(empty_rois)} ROI(s) without points: {empty_rois[:20]}")
-    if (~finite).any():
+    if n_bad:
         reasons.append("nonfinite_points")
-        warn.append(f"{int((~finite).sum())} points with non-finite coordinates ignored")
-    if len(act) < cfg.min_points:
+        warn.append(f"{n_bad} points with non-finite coordinates ignored")
+    if n_act < cfg.min_points:
         res = segment_cloud(xyz, rois=rois, config=cfg, spacing_m=spacing_m)
         res.flags["tiled"] = False
         return res
-    full = len(act) == n_all
+    full = n_act == n_all
+    # act: segmented rows (None: all); p_act their coordinates (a view of xyz when all)
+    act = None if full else np.flatnonzero(active)
+    del active
     p_act = xyz if full else xyz[act]
-    origin = np.median(p_act[:: max(1, len(p_act) // 1_000_000)], axis=0)
+    origin = np.median(p_act[:: max(1, n_act // 1_000_000)], axis=0)
     xy = p_act[:, :2]
     size = tile_size_m or cfg.tile_size_m or auto_tile_size_m(xy, cfg.tile_points)
-    owner = make_grid(xy, size, 0.0).tile_of(xy)
-    n_core = np.bincount(owner)
+    grid0 = make_grid(xy, size, 0.0)
+    tdt = np.uint16 if grid0.n_tiles <= 2**16 else np.int32
+    owner = grid0.tile_of(xy, dtype=tdt)
+    n_core = np.bincount(owner, minlength=grid0.n_tiles)
     sp = spacing_m
     if sp is None:
         # on the (up to) three fullest tile cores: memory bounded by a tile, and the local
@@ -370,83 +556,137 @@ def segment_tiled(
         res = segment_cloud(xyz, rois=rois, config=cfg, spacing_m=spacing_m)
         res.flags["tiled"] = False
         return res
+    # sparse tiles (stray far returns) are not segmented: their points take the plane a
+    # neighbouring tile gave them in its overlap, if any
+    sparse = n_core < max(cfg.min_points, 0.01 * n_core.max())
+    if voxel_m is None:
+        vox, n_work = working_voxel_m(p_act, owner, np.flatnonzero(~sparse), sp, cfg)
+    else:
+        vox, n_work = float(voxel_m), -1
     ov = overlap_m if overlap_m is not None else cfg.tile_overlap_m
     ov = auto_overlap_m(size, sp, cfg) if ov is None else ov
     grid = make_grid(xy, size, ov)
-    n_core = np.bincount(owner, minlength=grid.n_tiles)
     logger.info(
-        "tiled segmentation: %d points, %d x %d tiles of %.2f m, overlap %.2f m, spacing %.4f m",
-        len(act),
+        "tiled segmentation: %d points, %d x %d tiles of %.2f m, overlap %.2f m, spacing "
+        "%.4f m, working voxel %.4f m (%d working points cloud-wide)",
+        n_act,
         grid.nx,
         grid.ny,
         size,
         ov,
         sp,
+        vox,
+        n_work,
     )
-    # tiles: no ground removal (cloud-wide below), every other option as given
-    tcfg = dataclasses.replace(cfg, ground_max_dip_deg=0.0)
-    lab_act = np.full(len(act), -1, np.int32)
+    # tiles: the whole cloud's working voxel (never grown per tile), no ground removal
+    # (cloud-wide below), every other option as given
+    tcfg = dataclasses.replace(
+        cfg,
+        ground_max_dip_deg=0.0,
+        voxel_spacings=vox / sp,
+        max_working_points=max(cfg.max_working_points, n_act),
+    )
+    # per-point label of the segmented rows: the result itself when every row is segmented
+    plane_id = np.full(n_all, -1, np.int32)
+    lab_act = plane_id if full else np.full(n_act, -1, np.int32)
     normals_out = np.full((n_all, 3), np.nan, np.float32)
-    ov_idx, ov_lab = [], []
-    tile_normals, tile_flags = [], []
-    offset = 0
-    done_pts = 0
-    # sparse tiles (stray far returns) are not segmented: their points take the plane a
-    # neighbouring tile gave them in its overlap, if any
-    min_tile = max(cfg.min_points, 0.01 * n_core.max())
-    sparse = n_core < min_tile
+    tile_normals, tile_flags, pairs = [], [], []
+    done = np.zeros(grid.n_tiles, bool)
+    # overlap points of finished tiles owned by tiles still to come: owner -> [(rows, lab)]
+    pending: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+    n_pend = n_pend_max = 0
+    gn = np.zeros((0, 3))
+
+    def merge_stats(rows, lab_tile):
+        # lab_tile: labels a tile gave to rows of one other (finished) tile's core
+        got = border_merge_pairs(
+            lab_tile,
+            lab_act[rows],
+            np.zeros(len(rows), np.int64),
+            gn,
+            max_angle_deg=cfg.merge_angle_deg,
+        )
+        if len(got):
+            pairs.append(got)
+
     todo = int(n_core[~sparse].sum())
-    n_run = int((~sparse).sum())
-    i_run = 0
-    for t in np.flatnonzero(~sparse):
-        i_run += 1
+    run = _tile_order(grid, np.flatnonzero(~sparse))
+    offset = done_pts = max_ext = 0
+    for i_run, t in enumerate(run, 1):
         tt = time.perf_counter()
-        ext = np.flatnonzero(grid.extended_mask(xy, t))
+        ext = grid.extended_rows(xy, t)
         res = segment_cloud(p_act[ext], config=tcfg, spacing_m=sp)
         n_pl = len(res.planes)
         glab = np.where(res.plane_id >= 0, res.plane_id + np.int32(offset), -1).astype(np.int32)
-        core = owner[ext] == t
-        lab_act[ext[core]] = glab[core]
-        normals_out[act[ext[core]]] = res.normals[core]
-        ov_idx.append(ext[~core])
-        ov_lab.append(glab[~core])
+        own = owner[ext]
+        core = own == t
+        rows = ext[core]
+        lab_act[rows] = glab[core]
+        normals_out[rows if full else act[rows]] = res.normals[core]
         tile_normals.append(res.planes[["nx", "ny", "nz"]].to_numpy(float).reshape(-1, 3))
+        gn = np.concatenate([gn, tile_normals[-1]])
         tile_flags.append(res.flags)
+        n_ext, n_c = len(ext), int(core.sum())
+        max_ext = max(max_ext, n_ext)
+        mrow, mlab, mown = ext[~core], glab[~core], own[~core]
+        del res, ext, glab, own, core, rows
+        done[t] = True
+        for u in np.unique(mown):
+            s = mown == u
+            r, lb = mrow[s], mlab[s]
+            if sparse[u]:
+                lab_act[r[lb >= 0]] = lb[lb >= 0]
+            elif done[u]:
+                merge_stats(r, lb)
+            else:
+                idt = np.int32 if n_act < 2**31 else np.int64
+                pending.setdefault(int(u), []).append((r.astype(idt), lb))
+                n_pend += len(r)
+        del mrow, mlab, mown
+        n_pend_max = max(n_pend_max, n_pend)
+        for r, lb in pending.pop(t, []):
+            merge_stats(r.astype(np.int64), lb)
+            n_pend -= len(r)
         offset += n_pl
         done_pts += int(n_core[t])
         el = time.perf_counter() - t0
         logger.info(
             "tile %d / %d: %d core + %d overlap points -> %d planes (%.1f s); "
-            "%d / %d points done, ETA %.0f s, peak RSS so far %.0f MB",
+            "%d / %d points done, ETA %.0f s, %d overlap points pending, peak RSS so far "
+            "%.0f MB",
             i_run,
-            n_run,
-            int(core.sum()),
-            int((~core).sum()),
+            len(run),
+            n_c,
+            n_ext - n_c,
             n_pl,
             time.perf_counter() - tt,
             done_pts,
             todo,
             el / done_pts * (todo - done_pts),
+            n_pend,
             _peak_rss_mb(),
         )
-        del res, ext, glab, core
+    del pending, owner
     n_glob = offset
     flags: dict = {
         "status": "ok",
         "reasons": reasons,
         "config": dataclasses.asdict(cfg),
         "n_input": n_all,
-        "n_active": len(act),
+        "n_active": n_act,
         "tiled": True,
-        "n_tiles": n_run,
+        "n_tiles": len(run),
         "n_sparse_tiles": int((sparse & (n_core > 0)).sum()),
         "tile_size_m": float(size),
         "tile_overlap_m": float(ov),
         "spacing_m": float(sp),
+        "voxel_m": vox,
+        "n_working_cloud": n_work,
         "origin": origin.tolist(),
         "n_tile_planes": int(n_glob),
+        "max_tile_points": int(max_ext),
+        "max_pending_overlap_points": int(n_pend_max),
     }
-    plane_id = np.full(n_all, -1, np.int32)
     set_id = np.full(n_all, -1, np.int16)
     roi_id = roi_all
 
@@ -455,6 +695,7 @@ def segment_tiled(
         sets = _empty_frame(SET_COLUMNS) if sets is None else sets
         if len(planes) == 0:
             flags["status"] = "empty"
+            plane_id[:] = -1
             if "no_planes" not in flags["reasons"]:
                 flags["reasons"].append("no_planes")
                 warn.append("no plane passed the size and fit criteria")
@@ -475,31 +716,29 @@ def segment_tiled(
     if n_glob == 0:
         return finish()
     # ---- merge planes across tile borders ---------------------------------------------
-    gn = np.concatenate(tile_normals) if tile_normals else np.zeros((0, 3))
-    oi = np.concatenate(ov_idx) if ov_idx else np.zeros(0, np.int64)
-    ol = np.concatenate(ov_lab).astype(np.int64) if ov_lab else np.zeros(0, np.int64)
-    del ov_idx, ov_lab
-    pairs = border_merge_pairs(ol, lab_act[oi], owner[oi], gn, max_angle_deg=cfg.merge_angle_deg)
-    # points of sparse tiles: the plane of a neighbour that saw them in its overlap
-    lone = sparse[owner[oi]] & (ol >= 0)
-    lab_act[oi[lone]] = ol[lone]
-    del oi, ol
     uf = _UnionFind(n_glob)
-    for a, b in pairs:
-        uf.union(int(a), int(b))
+    n_pairs = 0
+    for got in pairs:
+        n_pairs += len(got)
+        for a, b in got:
+            uf.union(int(a), int(b))
     root = np.array([uf.find(i) for i in range(n_glob)])
     _, remap = np.unique(root, return_inverse=True)
-    remap = remap.ravel()
+    remap = remap.ravel().astype(np.int32)
     n_pl = int(remap.max()) + 1
+    _relabel(lab_act, remap)
     flags["n_border_merges"] = int(n_glob - n_pl)
-    logger.info("border merge: %d tile planes -> %d planes (%d pairs)", n_glob, n_pl, len(pairs))
+    logger.info(
+        "border merge: %d tile planes -> %d planes (%d pairs); peak RSS so far %.0f MB",
+        n_glob,
+        n_pl,
+        n_pairs,
+        _peak_rss_mb(),
+    )
     # ---- cloud-wide planes: fit, drop fragments and the ground ------------------------
-    sel = np.flatnonzero(lab_act >= 0)
-    lab = remap[lab_act[sel]]
-    del lab_act
-    pn, pd_, cen, rms, cntp = _moments(_ShiftedRows(p_act, sel, origin), lab, n_pl)
+    pn, pd_, cen, rms, cntp = _moments(p_act, lab_act, n_pl, origin)
     keep = (cntp >= cfg.min_plane_points) & np.isfinite(pn[:, 0])
-    zs = p_act[:: max(1, len(p_act) // 1_000_000), 2] - origin[2]
+    zs = p_act[:: max(1, n_act // 1_000_000), 2] - origin[2]
     z_low, z_high = np.percentile(zs, [1.0, 99.0])
     if cfg.ground_max_dip_deg > 0 and z_high - z_low >= 10.0 * cfg.ground_band_m:
         ground = (
@@ -514,30 +753,38 @@ def segment_tiled(
         warn.append(f"no plane with at least min_plane_points={cfg.min_plane_points} points")
         return finish()
     kept = np.flatnonzero(keep)
-    new_id = np.full(n_pl, -1, np.int64)
-    new_id[kept] = np.arange(len(kept))
-    lab = new_id[lab]
-    m = lab >= 0
-    sel, lab = sel[m], lab[m]
-    p = _ShiftedRows(p_act, sel, origin)
-    pn, pd_, cen, rms, cntp = _moments(p, lab, len(kept))
+    new_id = np.full(n_pl, -1, np.int32)
+    new_id[kept] = np.arange(len(kept), dtype=np.int32)
+    _relabel(lab_act, new_id)
+    pn, pd_, cen, rms, cntp = _moments(p_act, lab_act, len(kept), origin)
     # ---- global sets from all planes' poles -----------------------------------------
     psets, srt, re = sets_in_plane_order(pn, cntp, cfg, flags, warn)
-    lab = re[lab]
+    _relabel(lab_act, np.asarray(re, np.int32))
     pn, pd_, cen, rms, cntp = pn[srt], pd_[srt], cen[srt], rms[srt], cntp[srt]
-    gsel = act[sel]
-    plane_id[gsel] = lab.astype(np.int32)
-    set_id[gsel] = psets[lab].astype(np.int16)
-    flags["n_points_in_planes"] = len(sel)
+    n_in = 0
+    for a, b in _chunks(n_act):
+        v = lab_act[a:b]
+        m = v >= 0
+        n_in += int(m.sum())
+        s = np.full(b - a, -1, np.int16)
+        s[m] = psets[v[m]]
+        if full:
+            set_id[a:b] = s
+        else:
+            set_id[act[a:b]] = s
+    if not full:
+        plane_id[act] = lab_act
+        del lab_act
+        lab_act = None
+    flags["n_points_in_planes"] = n_in
     logger.info(
-        "%d planes hold %d of %d points (%.1f %%)",
-        len(kept),
-        len(sel),
-        len(act),
-        100.0 * len(sel) / len(act),
+        "%d planes hold %d of %d points (%.1f %%)", len(kept), n_in, n_act, 100.0 * n_in / n_act
     )
-    # ---- parameters on the merged planes (points gathered plane by plane) ---------------
-    planes = _plane_table(p, lab, pn, pd_, cen, rms, cntp, psets, roi_all[gsel], origin, sp, cfg)
+    # ---- parameters on the merged planes (points gathered in batches of planes) ---------
+    pts = _points_by_plane(xyz, plane_id, roi_all.__getitem__, origin, cntp, cfg.tile_points)
+    planes = _plane_table(
+        None, None, pn, pd_, cen, rms, cntp, psets, None, origin, sp, cfg, plane_points=pts
+    )
     md = [f["merge_distance_m"] for f in tile_flags if "merge_distance_m" in f]
     merge_dist = float(np.median(md)) if md else max(2.0 * sp, cfg.merge_distance_m or 0.0)
     flags["merge_distance_m"] = merge_dist

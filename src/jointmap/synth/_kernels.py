@@ -465,7 +465,8 @@ def _f_exact(t, o, r, cands, nc, CP, CR, ENV, PN, PD, PQ, PE1, PE2, PWAV, PCUR, 
 def _step_wall(t, o, r, H, ru0, rv0, res, ENV):
     """Broken rock at a height-field step (the wall under an overhanging block edge): the
     hit moves into the step by an irregular depth (0 - ~0.3 m, the fill's relief sampled
-    on a skewed (u, v, w) coordinate), never below the lower surface."""
+    on a skewed (u, v, w) coordinate), never below the lower surface at the step's foot
+    (as deep as that allows where the full depth would pass it)."""
     u = o[0] + t * r[0]
     v = o[1] + t * r[1]
     w = o[2] + t * r[2]
@@ -479,13 +480,14 @@ def _step_wall(t, o, r, H, ru0, rv0, res, ENV):
         return t
     ruv = math.sqrt(r[0] * r[0] + r[1] * r[1])
     dt = d / max(ruv, 0.2)
-    for _k in range(4):
-        tn = t + dt
-        hn = _bilinear(H, ru0, rv0, res, o[0] + tn * r[0], o[1] + tn * r[1])
-        if o[2] + tn * r[2] >= hn:
-            return tn
-        dt *= 0.5
-    return t
+    # the lower surface at the foot of the step, on the ray's side (the raster under the
+    # overhang holds the upper block, so the carved point is compared with this height)
+    tp = t - 2.0 * res / max(ruv, 1e-9)
+    hlow = _bilinear(H, ru0, rv0, res, o[0] + tp * r[0], o[1] + tp * r[1])
+    if o[2] + (t + dt) * r[2] >= hlow or r[2] >= 0.0:
+        return t + dt
+    # as deep as the lower surface allows
+    return max(t, t + min(dt, 0.999 * (hlow - (o[2] + t * r[2])) / r[2]))
 
 
 @njit(cache=True, parallel=True)

@@ -18,7 +18,7 @@ from jointmap.io import atomic_output, write_cloud, write_table
 from .model import SlopeModel
 from .scanner import scan
 from .scenarios import get_scenario
-from .truth import facet_table, point_kinds, set_table
+from .truth import facet_table, point_kinds, reference_point, set_table
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +106,7 @@ def generate_site(
         {"intensity": sim.intensity, "point_source_id": sim.station},
         crs_wkt=wkt,
     )
-    facets = facet_table(model, sim.facet_id)
+    facets = facet_table(model, sim.facet_id, sim.xyz)
     # hits on exposures too small to sample on the raster stay unlabelled slivers
     listed = np.isin(sim.facet_id, facets["facet_id"].to_numpy())
     sim.facet_id[~listed & (sim.facet_id >= 0)] = -1
@@ -123,7 +123,7 @@ def generate_site(
     cfg = {"scenario": sc.name, "seed": seed, "n_points": n_points, "res": res}
     write_table(pts, truth_dir / "points.parquet", stage="synth", config=cfg)
     write_table(facets, truth_dir / "facets.parquet", stage="synth", config=cfg)
-    sets = set_table(model, facets)
+    sets = set_table(model, facets, reference_point(xyz, sim.facet_id))
     write_table(sets, truth_dir / "sets.parquet", stage="synth", config=cfg)
     med = _median_spacing(sim.xyz, seed)
     site = {

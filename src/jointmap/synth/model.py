@@ -7,9 +7,17 @@ coordinates are world minus :attr:`SlopeModel.origin`).
 The rock face is a stepped surface built from the joint sets like a real blocky face:
 
 * each set (and, where the sets cannot close a block on their own, an auxiliary "break"
-  family of non-joint fracture surfaces) has instance planes with Fisher (1953) scattered
-  normals, spaced along the set mean normal with the configured spacing distribution;
-  a plane is present at a location with probability ``persistence`` (patches of 3 spacings);
+  family of random joints, ``set_id = -1``) has joint instances spaced along the set mean
+  normal with the configured spacing distribution. A joint instance (family fi, index k)
+  is *one plane*: one Fisher (1953) sampled normal, waviness, curvature and roughness,
+  through the point at the instance offset on the line through the reference point
+  ``_xc`` (the face centre) along the family mean normal. The joint is present at a
+  location with probability ``persistence`` (patches of ``max(3, 4 spacings)``): the
+  patches only decide presence, so all exposures of a joint are coplanar up to waviness
+  and curvature and continuous across patch borders. Joints of one set with different
+  orientations that meet terminate against each other (the cell of a point is bounded by
+  the nearest present joints ahead of and behind it along the mean normal, each with its
+  own plane);
 * the blocks are cells of this arrangement; a block's top is the min of its bounding
   planes (a "cone" in the height-field ``w = h(u, v)``) and the face is the upper envelope
   (max) of the kept cones, so facets of different sets meet in steps and re-entrant
@@ -31,8 +39,9 @@ The rock face is a stepped surface built from the joint sets like a real blocky 
   tufts are unions of spheres; the ground in front of the toe is a horizontal plane and
   nothing above the crest level is rock.
 
-A facet (``facet_id``) is one spatially connected exposure of one joint plane (found on a
-raster of the face at :attr:`SlopeModel.res` resolution) or one wall of an open joint.
+A facet (``facet_id``) is one spatially connected exposure of one joint (found on a
+raster of the face at :attr:`SlopeModel.res` resolution) or one wall of an open joint;
+a joint (one model plane) may have several facets.
 """
 
 from __future__ import annotations
@@ -267,6 +276,7 @@ class SlopeModel:
             self._fbasis.append((e1, e2, max(3.0, 4.0 * f.spacing_mean)))
         self._plane_rows = []
         self._plane_key = {}
+        self._build_instances()
 
     def _inplane_basis(self, n: np.ndarray):
         """e1 = in-plane down-dip direction (world sense), e2 = n x e1 (face frame)."""
@@ -277,27 +287,54 @@ class SlopeModel:
         e1 = dvec / np.linalg.norm(dvec)
         return e1, np.cross(n, e1)
 
-    def _plane(self, fi: int, k: int, i: int, j: int) -> int:
-        """Index of the joint plane of family fi, instance k, persistence patch (i, j)."""
-        key = (fi, k, i, j)
-        if key in self._plane_key:
-            return self._plane_key[key]
+    def _instance_rng(self, fi: int, k: int) -> tuple[np.random.Generator, np.ndarray]:
+        """Generator of joint instance (fi, k) after drawing its Fisher normal (upward in
+        the face frame, ``|n . w| >= MIN_NW``): (rng, normal)."""
         f = self.families[fi]
-        rng = np.random.default_rng([self.seed, 7, fi, k, i + 2**20, j + 2**20])
-        e1m, e2m, L = self._fbasis[fi]
-        off = self._offsets[fi][k]
-        c = (
-            self._xc
-            + (off - self._xc @ f.mean_face) * f.mean_face
-            + (i + 0.5) * L * e1m
-            + (j + 0.5) * L * e2m
-        )
+        rng = np.random.default_rng([self.seed, 7, fi, k])
         for _ in range(200):
             n = sample_fisher(rng, f.mean_face, f.fisher_k, 1)[0]
             if abs(n[2]) >= MIN_NW:
                 break
         if n[2] < 0:
             n = -n
+        return rng, n
+
+    def _instance_centre(self, fi: int, k: int) -> np.ndarray:
+        """Point of joint instance (fi, k): at the instance offset on the line through the
+        reference point ``_xc`` along the family mean normal (face frame)."""
+        m = self.families[fi].mean_face
+        return self._xc + (self._offsets[fi][k] - self._xc @ m) * m
+
+    def _build_instances(self) -> None:
+        """Undisplaced plane (normal, d) of every joint instance of every family, used by
+        :meth:`_locate` (which cell of the arrangement a point is in)."""
+        self._inst_n, self._inst_d = [], []
+        for fi in range(len(self.families)):
+            nk = len(self._offsets[fi])
+            N = np.zeros((nk, 3))
+            D = np.zeros(nk)
+            for k in range(nk):
+                _, n = self._instance_rng(fi, k)
+                N[k] = n
+                D[k] = n @ self._instance_centre(fi, k)
+            self._inst_n.append(N)
+            self._inst_d.append(D)
+
+    def _plane(self, fi: int, k: int) -> int:
+        """Index of the plane of joint instance k of family fi.
+
+        One joint = one plane: a Fisher-sampled normal, waviness, curvature and roughness
+        per instance, through :meth:`_instance_centre`; the persistence patches only decide
+        where the joint is present (:meth:`_locate`), so all exposures of a joint are
+        coplanar up to waviness and curvature and continuous across patch borders.
+        """
+        key = (fi, k)
+        if key in self._plane_key:
+            return self._plane_key[key]
+        f = self.families[fi]
+        rng, n = self._instance_rng(fi, k)
+        c = self._instance_centre(fi, k)
         e1, e2 = self._inplane_basis(n)
         sp = f.spec
         wav = np.zeros((N_WAVES, 4))
@@ -307,9 +344,11 @@ class SlopeModel:
             amp = rng.uniform(*sp.waviness_amplitude_m)
             lam = rng.uniform(*sp.waviness_wavelength_m)
             jrc = rng.uniform(*sp.jrc)
-            kind = K.KIND_JOINT
         else:
-            amp, lam, jrc, kind = rng.uniform(0.03, 0.08), rng.uniform(0.5, 1.5), 16.0, K.KIND_BREAK
+            amp, lam, jrc = rng.uniform(0.03, 0.08), rng.uniform(0.5, 1.5), 16.0
+        # break-family planes are random joints (set_id -1): planar discontinuities that
+        # belong to no set; they are facets like any joint (see jointmap.synth.truth)
+        kind = K.KIND_JOINT
         for wi, (lf, af) in enumerate(((1.0, 0.65), (rng.uniform(0.35, 0.6), 0.35))):
             th = rng.uniform(0, np.pi)
             kw = 2 * np.pi / (lam * lf)
@@ -377,13 +416,15 @@ class SlopeModel:
         a["PM"] = disp / pn[:, 2] + 1e-4
 
     def _locate(self, pts: np.ndarray):
-        """Arrangement cell of each point (M, 3) (mean-orientation joint positions, present
-        planes of the local persistence patch): keys (M, nf, 4) = (k_ahead, k_behind, i, j),
-        ``good`` (a plane on both sides in every family) and the w of the cell's bottom in
-        the point's column (the highest of the planes behind)."""
+        """Arrangement cell of each point (M, 3): for every family the nearest joint
+        instances present in the point's persistence patch ahead of and behind the point
+        along the family mean normal m (the instances' own, Fisher-scattered planes, so
+        joints of a set that cross terminate against each other). Returns keys (M, nf, 2)
+        = (k_ahead, k_behind), ``good`` (a plane on both sides in every family) and the w
+        of the cell's bottom in the point's column (the highest of the planes behind)."""
         nf = len(self.families)
         M = len(pts)
-        pick = np.full((M, nf, 4), -1, np.int64)
+        pick = np.full((M, nf, 2), -1, np.int64)
         wbot = np.full(M, -np.inf)
         good = np.ones(M, bool)
         for fi, f in enumerate(self.families):
@@ -391,52 +432,44 @@ class SlopeModel:
             rel = pts - self._xc
             pi = np.floor(rel @ e1m / L).astype(np.int64)
             pj = np.floor(rel @ e2m / L).astype(np.int64)
-            offs = self._offsets[fi]
-            proj = pts @ f.mean_face
+            N, D = self._inst_n[fi], self._inst_d[fi]
+            nk = len(D)
+            if nk == 0:
+                good[:] = False
+                continue
             base = np.int64(self.seed) * 15485863 + fi * 1000003 + pi * 104729 + pj * 1299709
-
-            n_off = len(offs)
-
-            def present(k, base=base, f=f, n=n_off):
-                ok = (k >= 0) & (k < n)
-                key = base + np.clip(k, 0, n - 1) * 7919
-                return ok & (_splitmix(key.view(np.uint64)) < f.persistence), ok
-
-            ka = np.searchsorted(offs, proj, side="right")  # first offset > proj
-            kb = ka - 1
-            fa = np.zeros(M, bool)
-            fb = np.zeros(M, bool)
-            for _ in range(256):
-                pa, oka = present(ka)
-                fa |= pa
-                ka = np.where(fa | ~oka, ka, ka + 1)
-                pb, okb = present(kb)
-                fb |= pb
-                kb = np.where(fb | ~okb, kb, kb - 1)
-                if ((fa | ~oka) & (fb | ~okb)).all():
-                    break
+            key = base[:, None] + np.arange(nk, dtype=np.int64)[None, :] * 7919
+            present = _splitmix(key.view(np.uint64)) < f.persistence
+            # signed distance along m from the point to each instance plane
+            s = (D[None, :] - pts @ N.T) / (N @ f.mean_face)[None, :]
+            ahead = np.where(present & (s > 0), s, np.inf)
+            behind = np.where(present & (s <= 0), s, -np.inf)
+            ka = np.argmin(ahead, axis=1)
+            kb = np.argmax(behind, axis=1)
+            fa = np.isfinite(ahead[np.arange(M), ka])
+            fb = np.isfinite(behind[np.arange(M), kb])
             good &= fa & fb
             pick[:, fi, 0] = np.where(fa, ka, -1)
             pick[:, fi, 1] = np.where(fb, kb, -1)
-            pick[:, fi, 2] = pi
-            pick[:, fi, 3] = pj
-            kb_ = np.clip(kb, 0, len(offs) - 1)
-            hb = (offs[kb_] - pts[:, 0] * f.mean_face[0] - pts[:, 1] * f.mean_face[1]) / (
-                f.mean_face[2]
-            )
-            wbot = np.maximum(wbot, np.where(fb, hb, -np.inf))
+            # the cell's bottom in the column: its planes that are below it in w (kb where
+            # n . m > 0, ka where n . m < 0; normals have n . w > 0), see _cell_planes
+            nm = N @ f.mean_face
+            for kx, ok, below in ((ka, fa, nm[ka] < 0), (kb, fb, nm[kb] > 0)):
+                nx_ = N[kx]
+                hx = (D[kx] - pts[:, 0] * nx_[:, 0] - pts[:, 1] * nx_[:, 1]) / nx_[:, 2]
+                wbot = np.maximum(wbot, np.where(ok & below, hx, -np.inf))
         return pick, good, wbot
 
     def _cell_planes(self, key: np.ndarray):
-        """(CP row, CR row) of the cell with key (nf, 4)."""
+        """(CP row, CR row) of the cell with key (nf, 2) = (k_ahead, k_behind) per family."""
         nf = len(self.families)
         cp = np.empty(2 * nf, np.int32)
         cr = np.empty(2 * nf, np.int8)
         for fi in range(nf):
-            ka, kb, i, j = (int(x) for x in key[fi])
+            ka, kb = (int(x) for x in key[fi])
             m = self.families[fi].mean_face
             for col, kx, side in ((2 * fi, ka, -1.0), (2 * fi + 1, kb, 1.0)):
-                p = self._plane(fi, kx, i, j)
+                p = self._plane(fi, kx)
                 n = self._plane_rows[p]["n"]
                 # the block is on the `side` of the plane along m; with n . w > 0 the
                 # plane is the block's top where that side is the plane's -n side
@@ -507,7 +540,7 @@ class SlopeModel:
                 kb = uk[r].tobytes()
                 if kb not in cell_id:
                     cell_id[kb] = len(CPl)
-                    cp, cr = self._cell_planes(uk[r].reshape(nf, 4))
+                    cp, cr = self._cell_planes(uk[r].reshape(nf, 2))
                     CPl.append(cp)
                     CRl.append(cr)
                     keep.append(False)

@@ -1,12 +1,32 @@
 """Ground truth of a synthetic site: per facet and per set.
 
-Definitions (all from the noise-free model, never from the noisy cloud):
+Definitions (all from the noise-free model, except where the scan is named):
 
+* joint: one plane instance of a family (``joint_id``); its undisplaced plane
+  (``joint_nx, joint_ny, joint_nz, joint_d``, world, ``n . x + d = 0``, upward) carries one
+  Fisher-sampled orientation, waviness, curvature and roughness, so all its exposures are
+  coplanar up to waviness and curvature (:mod:`jointmap.synth.model`);
+* facet: one spatially connected exposure of one joint on the face (or one wall of an
+  open joint). ``set_id`` >= 0 for the joint sets; ``set_id = -1`` for *random joints*:
+  the planes of the generator's auxiliary "break" family, added where the sets alone
+  cannot close blocks. They are real planar discontinuities (waviness 3-8 cm, JRC 16)
+  that belong to no set, as random joints do in a field survey (ISRM 1978 counts
+  "random" discontinuities apart from the sets). A plane detector that finds one has
+  found a discontinuity, so they are facets: predicted planes matching them are not false
+  positives, while recall and every set statistic (orientation, spacing) are over set
+  facets only (:func:`jointmap.evaluate.metrics.evaluate_segmentation`). Non-planar rock
+  (blast-damaged fill behind the blocks, step walls under overhangs, slot bottoms) stays
+  kind ``slope_face_other`` with no facet;
 * facet plane: total-least-squares plane of the noise-free surface (waviness, curvature and
   roughness included) sampled on the model raster over the facet's whole exposure
   (occluded parts included); normal upward, plane ``n . x + d = 0`` in world coordinates;
-* trace length: the maximum distance between any two of those samples projected onto the
-  facet plane (the paper's "maximum extension" definition);
+* trace length (``trace_length_m``): the maximum extension of the facet's *scanned* points
+  (the cloud, as the estimator sees it, outliers excluded) projected on the facet plane
+  (Liu et al. 2026, Table 2: "maximum extension length after projecting the point cloud
+  onto the fitting plane"), the quantity :func:`jointmap.params.trace.trace_length_m`
+  computes on a predicted plane's points; from the model raster instead where the scan
+  has fewer than 3 points of the facet. ``trace_length_model_m`` is the same over the
+  whole (occluded included) exposure on the raster;
 * JRC: Tse & Cruden (1979) from Z2 of five parallel 10 cm profiles along the facet's dip
   direction through the facet sample nearest its centroid, measured on the noise-free
   surface by casting rays along the plane normal, sampled at 1.27 mm, each detrended;
@@ -14,11 +34,18 @@ Definitions (all from the noise-free model, never from the noisy cloud):
   which both walls of a pair share (so their JRC is equal and the aperture exact);
 * set mean: axial Fisher (1953) mean of its facets' normals; ``fisher_k`` is the configured
   concentration, ``fisher_k_measured`` = (N - 1) / (N - R);
-* spacing: a joint is one plane instance of the set (facets with the same ``joint_id``,
-  separated by other blocks or persistence gaps, belong to it); its offset is the
-  area-weighted mean of ``m . centroid`` over its facets (m: the set's truth mean normal);
-  spacing = differences of the sorted offsets of all exposed joints of the set (every
-  listed facet counts, seen by the scanner or not).
+* spacing: ISRM (1978) "normal set spacing" (Priest & Hudson 1976): the mean of the gaps
+  between consecutive joints of the set along a scanline parallel to the set mean normal
+  m through the site's reference point x0. A joint plane (n, d) crosses the scanline at
+  ``t = n . (p - x0) / (n . m) = -(d + n . x0) / (n . m)`` (p any point of the plane).
+  ``spacing_mean_m``/``spacing_std_m``/``n_joints_seen`` count only the joints exposed in
+  the scan: at least one facet with >= ``SEEN_MIN_POINTS`` cloud points (200, the
+  benchmark's minimum plane size); ``spacing_all_m`` counts every instance of the family
+  in the model (exposed or not; the realisation of the configured spacing distribution).
+  Reference point convention (the same in :func:`jointmap.params.spacing.reference_point_m`):
+  x0 = the centroid of the scanned points that lie on discontinuities (here: every point
+  with a truth facet; for an estimate: the points of all its planes), stored as
+  ``ref_x, ref_y, ref_z`` (world) in ``sets.parquet``.
 """
 
 from __future__ import annotations
@@ -33,6 +60,9 @@ from .orient import dip_from_normal, fisher_mean, normal_from_dip, upward
 from .roughness import PROFILE_LENGTH_M, Z2_SAMPLE_INTERVAL_M, jrc_from_z2, z2
 
 MIN_AREA_M2 = 0.25
+#: A joint is seen by the scan with a facet of at least this many cloud points (the
+#: benchmark's minimum plane size, ``jointmap.evaluate.metrics`` ``min_points``).
+SEEN_MIN_POINTS = 200
 
 
 def _fit_plane(x: np.ndarray):
@@ -139,8 +169,41 @@ def wall_jrc(model: SlopeModel, slot: int):
     return _score_profiles(z)
 
 
-def facet_table(model: SlopeModel, point_facet: np.ndarray) -> pd.DataFrame:
-    """Truth per facet (see the module docstring); ``point_facet``: the cloud's facet ids."""
+def _joint_planes_world(model: SlopeModel, planes: np.ndarray):
+    """World (upward unit normal (P, 3), d (P,)) of model planes, ``n . x + d = 0``."""
+    a = model.arrays
+    n = model.face_to_world(a["PN"][planes]).reshape(-1, 3)
+    d = -a["PD"][planes] - n @ model.origin
+    flip = n[:, 2] < 0
+    n[flip] *= -1.0
+    d[flip] *= -1.0
+    return n, d
+
+
+def facet_table(
+    model: SlopeModel, point_facet: np.ndarray, xyz_local: np.ndarray | None = None
+) -> pd.DataFrame:
+    """Truth per facet (see the module docstring).
+
+    ``point_facet``: the cloud's facet ids; ``xyz_local``: the cloud's points (world minus
+    :attr:`SlopeModel.origin`, same order), for the trace length of the scanned points
+    (without it every trace length comes from the raster).
+    """
+    scanned: dict[int, np.ndarray] = {}
+    if xyz_local is not None:
+        pf = np.asarray(point_facet)
+        sel = np.flatnonzero(pf >= 0)
+        order = sel[np.argsort(pf[sel], kind="stable")]
+        ids, starts = np.unique(pf[order], return_index=True)
+        ends = np.r_[starts[1:], len(order)]
+        for f, a_, b_ in zip(ids, starts, ends, strict=True):
+            if b_ - a_ >= 3:
+                scanned[int(f)] = np.asarray(xyz_local, float)[order[a_:b_]]
+
+    def trace(fid: int, n: np.ndarray, c: np.ndarray, model_value: float) -> float:
+        x = scanned.get(int(fid))
+        return model_value if x is None else _trace_length(x - c, n)
+
     r = model.raster
     FR = r["FR"]
     res = r["res"]
@@ -171,7 +234,8 @@ def facet_table(model: SlopeModel, point_facet: np.ndarray) -> pd.DataFrame:
         c, n = _fit_plane(xl)
         nface = model.R @ n
         area = area_uv / max(abs(nface[2]), 1e-3)
-        tl = _trace_length(xl - c, n)
+        tlm = _trace_length(xl - c, n)
+        tl = trace(f, n, c, tlm)
         ci = np.argmin(((xl - c) ** 2).sum(1))
         pend.append((f, xl[ci], n))
         jrc, rms = np.nan, np.nan
@@ -186,6 +250,7 @@ def facet_table(model: SlopeModel, point_facet: np.ndarray) -> pd.DataFrame:
                 n_points=int(counts[f]),
                 area_m2=area,
                 trace_length_m=tl,
+                trace_length_model_m=tlm,
                 jrc=jrc,
                 roughness_rms_mm=rms,
                 aperture_mm=np.nan,
@@ -222,7 +287,8 @@ def facet_table(model: SlopeModel, point_facet: np.ndarray) -> pd.DataFrame:
                     c=c,
                     n_points=int(counts[fid]),
                     area_m2=a["SL"][s] * a["SDEP"][s],
-                    trace_length_m=float(a["SL"][s]),
+                    trace_length_m=trace(fid, n, c, float(a["SL"][s])),
+                    trace_length_model_m=float(a["SL"][s]),
                     jrc=wjrc,
                     roughness_rms_mm=wrms,
                     aperture_mm=float(a["SA"][s] * 1000.0),
@@ -238,6 +304,7 @@ def facet_table(model: SlopeModel, point_facet: np.ndarray) -> pd.DataFrame:
     # d = -n . x_world, computed as -(n . x_local) - n . origin to keep precision
     d = -(N * C).sum(1) - N @ o
     dip, dd = dip_from_normal(N) if len(N) else (np.zeros(0), np.zeros(0))
+    JN, JD = _joint_planes_world(model, np.array([r_["plane"] for r_ in rows], np.int64))
     df = pd.DataFrame(
         {
             "facet_id": np.array([r_["facet_id"] for r_ in rows], np.int32),
@@ -255,31 +322,82 @@ def facet_table(model: SlopeModel, point_facet: np.ndarray) -> pd.DataFrame:
             "n_points": np.array([r_["n_points"] for r_ in rows], np.int64),
             "area_m2": [r_["area_m2"] for r_ in rows],
             "trace_length_m": [r_["trace_length_m"] for r_ in rows],
+            "trace_length_model_m": [r_["trace_length_model_m"] for r_ in rows],
             "jrc": [r_["jrc"] for r_ in rows],
             "roughness_rms_mm": [r_["roughness_rms_mm"] for r_ in rows],
             "aperture_mm": [r_["aperture_mm"] for r_ in rows],
             "pair_facet_id": np.array([r_["pair_facet_id"] for r_ in rows], np.int32),
             "waviness_amplitude_m": [r_["waviness_amplitude_m"] for r_ in rows],
             "curvature_radius_m": [r_["curvature_radius_m"] for r_ in rows],
+            "joint_nx": JN[:, 0],
+            "joint_ny": JN[:, 1],
+            "joint_nz": JN[:, 2],
+            "joint_d": JD,
         }
     )
     return df.sort_values("facet_id").reset_index(drop=True)
 
 
-def set_spacing(facets: pd.DataFrame, mean_normal: np.ndarray) -> np.ndarray:
-    """Spacings (m) between adjacent exposed joints of one set's facets (see module doc)."""
-    c = facets[["centroid_x", "centroid_y", "centroid_z"]].to_numpy()
-    ref = c.mean(axis=0) if len(c) else np.zeros(3)
-    off = (c - ref) @ mean_normal
-    w = facets["area_m2"].to_numpy()
-    g = pd.DataFrame({"j": facets["joint_id"].to_numpy(), "ow": off * w, "w": w})
-    agg = g.groupby("j").sum()
-    offs = np.sort((agg["ow"] / agg["w"]).to_numpy())
-    return np.diff(offs)
+def reference_point(xyz_world: np.ndarray, point_facet: np.ndarray) -> np.ndarray:
+    """The site's reference point x0 (world): centroid of the scanned points on
+    discontinuities (truth facet >= 0), see the module docstring."""
+    sel = np.asarray(point_facet) >= 0
+    x = np.asarray(xyz_world, float)
+    return x[sel].mean(axis=0) if sel.any() else x.mean(axis=0)
 
 
-def set_table(model: SlopeModel, facets: pd.DataFrame) -> pd.DataFrame:
-    """Truth per joint set."""
+def scanline_offsets(
+    normals: np.ndarray, d: np.ndarray, set_normal: np.ndarray, ref_point: np.ndarray
+) -> np.ndarray:
+    """Sorted positions (m) where planes ``n . x + d = 0`` cross the scanline through
+    ``ref_point`` along ``set_normal``: ``t = -(d + n . x0) / (n . m)``."""
+    n = np.asarray(normals, float).reshape(-1, 3)
+    m = np.asarray(set_normal, float)
+    m = m / np.linalg.norm(m)
+    nm = n @ m
+    ok = np.abs(nm) > 1e-6
+    t = -(np.asarray(d, float)[ok] + n[ok] @ np.asarray(ref_point, float)) / nm[ok]
+    return np.sort(t)
+
+
+def joint_scanline_spacing(
+    facets: pd.DataFrame,
+    set_id: int,
+    mean_normal: np.ndarray,
+    ref_point: np.ndarray,
+    *,
+    min_points: int = SEEN_MIN_POINTS,
+) -> np.ndarray:
+    """Gaps (m) between consecutive seen joints of one set along the scanline (ISRM 1978
+    normal set spacing, see the module docstring): joints with a facet of at least
+    ``min_points`` cloud points, each at its joint plane's crossing of the scanline."""
+    f = facets[(facets["set_id"] == set_id) & (facets["n_points"] >= min_points)]
+    j = f.drop_duplicates("joint_id")
+    t = scanline_offsets(
+        j[["joint_nx", "joint_ny", "joint_nz"]].to_numpy(float),
+        j["joint_d"].to_numpy(float),
+        mean_normal,
+        ref_point,
+    )
+    return np.diff(t)
+
+
+def _all_instance_gaps(model: SlopeModel, fi: int, mean_world: np.ndarray, ref_world):
+    """Gaps along the scanline between all instances of family ``fi`` (exposed or not)."""
+    n = model.face_to_world(model._inst_n[fi]).reshape(-1, 3)
+    d = -np.asarray(model._inst_d[fi]) - n @ model.origin
+    return np.diff(scanline_offsets(n, d, mean_world, ref_world))
+
+
+def set_table(
+    model: SlopeModel, facets: pd.DataFrame, ref_point: np.ndarray | None = None
+) -> pd.DataFrame:
+    """Truth per joint set; ``ref_point``: the site's reference point x0 (world, see
+    :func:`reference_point`), by default the centroid of the facet centroids."""
+    if ref_point is None:
+        c = facets[["centroid_x", "centroid_y", "centroid_z"]].to_numpy(float)
+        ref_point = c.mean(axis=0) if len(c) else model.origin.copy()
+    ref_point = np.asarray(ref_point, float)
     rows = []
     for sid, sp in enumerate(model.scenario.sets):
         f = facets[facets["set_id"] == sid]
@@ -287,9 +405,13 @@ def set_table(model: SlopeModel, facets: pd.DataFrame) -> pd.DataFrame:
         if len(f):
             mean, _, kap = fisher_mean(f[["nx", "ny", "nz"]].to_numpy(), ref)
             dip, dd = dip_from_normal(mean)
-            sp_ = set_spacing(f, mean)
+            sp_ = joint_scanline_spacing(facets, sid, mean, ref_point)
         else:
+            mean = ref
             dip, dd, kap, sp_ = np.nan, np.nan, np.nan, np.zeros(0)
+        fi = [i for i, fam in enumerate(model.families) if fam.set_id == sid][0]
+        all_ = _all_instance_gaps(model, fi, mean, ref_point)
+        seen = f[f["n_points"] >= SEEN_MIN_POINTS]
         rows.append(
             dict(
                 set_id=sid,
@@ -300,10 +422,15 @@ def set_table(model: SlopeModel, facets: pd.DataFrame) -> pd.DataFrame:
                 fisher_k_measured=float(kap),
                 spacing_mean_m=float(sp_.mean()) if len(sp_) else np.nan,
                 spacing_std_m=float(sp_.std(ddof=1)) if len(sp_) > 1 else np.nan,
+                spacing_all_m=float(all_.mean()) if len(all_) else np.nan,
                 spacing_config_m=sp.spacing_mean_m,
                 n_facets=int(len(f)),
                 n_joints=int(f["joint_id"].nunique()),
+                n_joints_seen=int(seen["joint_id"].nunique()),
                 persistence=sp.persistence,
+                ref_x=float(ref_point[0]),
+                ref_y=float(ref_point[1]),
+                ref_z=float(ref_point[2]),
             )
         )
     df = pd.DataFrame(rows)
