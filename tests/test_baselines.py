@@ -170,8 +170,9 @@ def test_ransac_merges_coplanar_exposures_jointmap_keeps_them_apart():
     ja, fa = _dominant(rs.plane_id, lab == 0)
     jb, fb = _dominant(rs.plane_id, lab == 1)
     assert ja == jb >= 0 and fa > 0.9 and fb > 0.9  # one plane for both exposures
-    # two planes of one set: below the default plane_min_set_planes (3) a set is not formed
-    jm = segment_with("jointmap", xyz, plane_min_set_planes=2)
+    # two coplanar exposures are one joint, and plane_min_set_planes counts joints
+    # (default 3): a set of this one joint needs the minimum lowered to 1
+    jm = segment_with("jointmap", xyz, plane_min_set_planes=1)
     ka, ga = _dominant(jm.plane_id, lab == 0)
     kb, gb = _dominant(jm.plane_id, lab == 1)
     assert ka >= 0 and kb >= 0 and ka != kb and ga > 0.9 and gb > 0.9
