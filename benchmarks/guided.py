@@ -1,45 +1,61 @@
-"""Guided vs unguided segmentation (the paper's Table 7) and ROI sensitivity (Table 12).
+"""Guided vs unguided segmentation (the paper's Table 7) with ROIs back-projected from the
+photographs, on synthetic sites up to the paper's 12.8 M points.
 
-On the project's synthetic sites (``benchmarks/_sites/``, shared with
-``benchmarks/segmentation.py``; any cached generator version of the same scenario, size and
-seed is reused, else the site is generated), for each site:
+For each site (``--sites scenario:n_points``; the default is the partly covered
+``limestone_covered`` at 12.8 M points, where vegetation and a talus apron hide much of the
+face as on real slopes, plus the four scenarios at 300 k points for comparison):
 
-* **unguided** — :func:`jointmap.segment.segment_cloud` on the whole cloud;
-* **guided, truth boxes** — the same inside ROIs made from the truth facets (each facet's
-  bounding box grown by the ROI margin: what a perfect detector + perfect registration
-  would back-project);
-* **guided, perturbed boxes** — 10 % of the facets missed, 10 % false boxes, every box
-  shifted by the equivalent of a 5 px detection offset and a 5 mm registration error.
+1. the site and 12 UAV photographs (1024 x 768, consumer GNSS, YOLO truth labels from the
+   renderer) are generated once and cached under ``benchmarks/.cache/guided/`` (git-ignored;
+   ``generator.json`` records the generator hash they came from);
+2. the image path runs as the workflow runs it: :func:`jointmap.sfm.sfm_stage` (CPU,
+   ``--threads``), :func:`jointmap.register.register_stage` (poses file, truth cameras as
+   checkpoints), the photographs' label boxes read as detections (labels mode,
+   :func:`jointmap.detect.yolo_labels.read_yolo_labels`) and back-projected through the
+   registered cameras with the z-buffer (:func:`jointmap.roi.backproject.rois_from_boxes`);
+3. segmentation + parameters (:func:`jointmap.segment.segment_cloud`, the outlier-flagged
+   points left out as the segment stage does) in these modes:
 
-Sensitivity (Table 12-like; limestone_blocky, like the paper's Scene A): ROI margin,
-detection-box offset (px, an independent random in-plane shift per box) and registration
-error (mm, one common shift of every box: a mis-registered camera model moves all its
-boxes together), each varied alone around the operating point (margin 0.10 m, 5 px,
-5 mm). Pixels become metres with the paper's acquisition geometry (Scene A: 8-15 m
-shooting distance, 35 mm-equivalent focal length; 12 m and 4000 px across a 36 mm frame
-give 3.1 mm/px).
+   * **unguided** — the whole cloud;
+   * **guided, labels** — inside the back-projected ROIs (config from
+     :func:`jointmap.segment.stage.guided_config`, as the segment stage uses);
+   * **guided, perturbed** — the label boxes with 10 % missed, 10 % false boxes (random
+     position, median size) and every box shifted by a random 5 px (N(0, 5 px) per axis),
+     then back-projected the same way;
+   * **guided, labels / perturbed, true cameras** — the same boxes back-projected through
+     the renderer's true cameras (what a perfect registration gives; shown where the
+     registration is degraded and the workflow falls back to unguided);
+   * optional (``--modes``): **guided, labels, true cameras, same cap** — the ROIs with the unguided
+     working-set cap (the behaviour before ``guided_config``: a finer voxel inside the ROIs);
+     **guided, 3D truth boxes** — the truth facets' 3D boxes grown by 0.10 m (the previous
+     version of this benchmark).
 
-Accuracy against the truth with :func:`jointmap.evaluate.evaluate_segmentation` (IoU,
-recall, dip / dip-direction RMSE, spacing error); the time is that of segmentation +
-parameters (``segment_cloud``), single process, as the paper's "segmentation + parameters".
-ROIs here are built in 3D from the truth; the image path (render -> SfM -> register ->
-back-project) is exercised by ``tests/test_workflow_labels.py`` and costs minutes per site.
+Accuracy with :func:`jointmap.evaluate.evaluate_segmentation` (recall, mean IoU, dip and
+dip-direction RMSE, spacing error). Times: wall and process CPU seconds (all threads) per
+stage; the speed-up is unguided / guided segmentation CPU time (the paper's "segmentation +
+parameters"; the machine is shared, so CPU time is the steadier figure). ``--profile``
+adds the top functions of a cProfile of the guided and unguided segmentation runs.
 
 Usage::
 
-    python benchmarks/guided.py            # 3 scenarios x 1 seed, 300 k points (~8 min CPU)
-    python benchmarks/guided.py --seeds 1 2 --scenarios limestone_blocky
-    python benchmarks/guided.py --no-sensitivity
+    python benchmarks/guided.py                          # all default sites (~1 h on 2 cores)
+    python benchmarks/guided.py --sites limestone_blocky:300000 --modes unguided labels
+    python benchmarks/guided.py --sites limestone_covered:12800000 --profile
 
-Writes ``benchmarks/results/guided.md`` (tables, command, date, machine).
+Writes ``benchmarks/results/guided.md`` (tables, command, date, machine, generator hash).
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import io
+import json
 import logging
 import os
 import platform
+import pstats
+import shutil
 import sys
 import time
 from datetime import UTC, datetime
@@ -47,144 +63,300 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import yaml
 from scipy.spatial import cKDTree
 
 ROOT = Path(__file__).resolve().parent
-SITES = ROOT / "_sites"
+REPO = ROOT.parent
+CACHE = ROOT / ".cache" / "guided"
 RESULTS = ROOT / "results"
-SCENARIOS = ("limestone_blocky", "sandstone_bedded", "granite_steep")
-MM_PER_PX = 12_000.0 * 36.0 / 35.0 / 4000.0  # 12 m, 35 mm-equivalent, 4000 px: ~3.1 mm/px
+sys.path.insert(0, str(ROOT))
+from segmentation import synth_hash  # noqa: E402  (the generator hash)
+
+DEFAULT_SITES = (
+    "limestone_covered:12800000",
+    "limestone_covered:300000",
+    "limestone_blocky:300000",
+    "sandstone_bedded:300000",
+    "granite_steep:300000",
+)
+MODES = ("unguided", "labels", "perturbed", "labels_truth", "perturbed_truth",
+         "labels_truth_same_cap", "truth3d")  # fmt: skip
+MODE_NAMES = {
+    "unguided": "unguided",
+    "labels": "guided, labels",
+    "perturbed": "guided, perturbed",
+    "labels_truth": "guided, labels, true cameras",
+    "perturbed_truth": "guided, perturbed, true cameras",
+    "labels_truth_same_cap": "guided, labels, true cameras, same cap",
+    "truth3d": "guided, 3D truth boxes",
+}
 COLS = ["recall", "mean_iou", "dip_rmse_deg", "dip_direction_rmse_deg", "spacing_rel_error"]
 
 
-def site_dir(scenario: str, n_points: int, seed: int) -> Path:
-    """Newest cached site of this scenario, size and seed; generated when none exists."""
-    old = sorted(
-        (x for x in SITES.glob(f"{scenario}_{n_points}_{seed}_*")
-         if (x / "truth" / "sets.parquet").exists()),
-        key=lambda x: x.stat().st_mtime,
-    )  # fmt: skip
-    if old:
-        return old[-1]
+def prepare(scenario: str, n_points: int, seed: int, n_images: int, w: int, h: int) -> Path:
+    """Cached site folder: cloud + truth, and ``photos/`` (images, labels, poses, truth)."""
     from jointmap.synth import generate_site
+    from jointmap.synth.imagery import render_site_images
 
-    d = SITES / f"{scenario}_{n_points}_{seed}_guided"
-    print(f"generating {d.name} ...", file=sys.stderr, flush=True)
-    generate_site(scenario, n_points=n_points, seed=seed, out_dir=d)
+    d = CACHE / f"{scenario}_{n_points}_{seed}"
+    if not (d / "truth" / "sets.parquet").exists():
+        print(f"generating {d.name} ...", file=sys.stderr, flush=True)
+        h0 = synth_hash()
+        t0 = time.perf_counter()
+        generate_site(scenario, n_points=n_points, seed=seed, out_dir=d)
+        (d / "generator.json").write_text(
+            json.dumps({"synth_hash": h0, "generate_s": time.perf_counter() - t0})
+        )
+    photos = d / "photos"
+    if not (photos / "done").exists():
+        print(f"rendering {n_images} photographs of {d.name} ...", file=sys.stderr, flush=True)
+        render_site_images(d, photos, n_images=n_images, width=w, height=h, seed=seed)
+        (photos / "done").write_text("ok\n")
     return d
 
 
-def facet_boxes(local: np.ndarray, fid: np.ndarray, min_points: int = 200):
-    """Axis-aligned (lo, hi) boxes of the truth facets with at least ``min_points`` points."""
-    ids, counts = np.unique(fid[fid >= 0], return_counts=True)
-    order = np.argsort(fid, kind="stable")
-    starts = np.searchsorted(fid[order], ids)
-    boxes = []
+def generator_of(d: Path) -> str:
+    f = d / "generator.json"
+    return json.loads(f.read_text()).get("synth_hash", "?") if f.exists() else "?"
+
+
+class Site:
+    """The cloud without the ingest outliers (as the segment stage sees it) and its truth."""
+
+    def __init__(self, d: Path):
+        from jointmap.ingest import flag_outliers, median_spacing
+        from jointmap.io.cloud import read_cloud
+
+        self.path = d
+        t0 = time.perf_counter()
+        xyz = read_cloud(d / "cloud.las").xyz
+        fid = pd.read_parquet(d / "truth" / "points.parquet", columns=["facet_id"])
+        keep = ~flag_outliers(xyz)
+        self.xyz, self.fid = xyz[keep], fid["facet_id"].to_numpy()[keep]
+        self.n_input = len(xyz)
+        self.spacing = median_spacing(self.xyz)
+        self.tf = pd.read_parquet(d / "truth" / "facets.parquet")
+        self.ts = pd.read_parquet(d / "truth" / "sets.parquet")
+        self.load_s = time.perf_counter() - t0
+        self._tree = None
+
+    @property
+    def local(self) -> np.ndarray:
+        return self.xyz - self.xyz.min(axis=0)
+
+    def segment(self, rois=None, *, same_cap: bool = False, profile: bool = False) -> dict:
+        from jointmap.evaluate.metrics import evaluate_segmentation
+        from jointmap.segment import segment_cloud
+        from jointmap.segment.pipeline import SegmentConfig
+        from jointmap.segment.stage import guided_config
+
+        cfg = SegmentConfig()
+        n_active = len(self.xyz)
+        if rois is not None:
+            n_active = int(np.unique(np.concatenate(rois)).size) if rois else 0
+            if not same_cap:
+                cfg = guided_config(cfg, n_active, len(self.xyz))
+        prof = cProfile.Profile() if profile else None
+        t0, c0 = time.perf_counter(), time.process_time()
+        if prof:
+            prof.enable()
+        res = segment_cloud(self.xyz, rois=rois, config=cfg)
+        if prof:
+            prof.disable()
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        m = evaluate_segmentation(self.fid, res.plane_id, self.tf, res.planes, self.ts, res.sets)
+        out = {k: m.get(k, np.nan) for k in COLS}
+        out.update(
+            segment_wall_s=wall,
+            segment_cpu_s=cpu,
+            n_planes=len(res.planes),
+            n_rois=len(rois) if rois is not None else 0,
+            roi_share=n_active / len(self.xyz),
+            n_working=res.flags.get("n_working"),
+            voxel_m=res.flags.get("voxel_m"),
+        )
+        if prof:
+            s = io.StringIO()
+            pstats.Stats(prof, stream=s).sort_stats("cumulative").print_stats(18)
+            out["_profile"] = s.getvalue()
+        return out
+
+
+def image_path(site: Site, work: Path, threads: int, reuse_sfm: bool = False) -> dict:
+    """sfm -> register -> label boxes, as the workflow runs them; stage times and metrics."""
+    from jointmap.detect.yolo_labels import read_yolo_labels
+    from jointmap.io import read_table
+    from jointmap.register import register_stage
+    from jointmap.roi.stage import cameras_from_table
+    from jointmap.sfm import sfm_stage
+
+    cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
+    seed = cfg.get("seed", 0)
+    photos = site.path / "photos"
+    t0, c0 = time.perf_counter(), time.process_time()
+    if reuse_sfm and (work / "sfm" / "sparse.laz").exists():
+        from jointmap.io import read_provenance
+        from jointmap.sfm.colmap import SfmResult
+
+        met = read_provenance(work / "sfm" / "images.parquet")["metrics"]
+        s = SfmResult(work / "sfm", work / "sfm" / "model", None, None, None, met, None)
+        t0 -= float(met.get("wall_time_s", np.nan))  # the cached run's wall time
+        c0 = np.nan  # CPU time of the cached run not recorded
+        shutil.rmtree(work / "register", ignore_errors=True)
+    else:
+        if work.exists():
+            shutil.rmtree(work)
+        s = sfm_stage(
+            photos / "images",
+            work / "sfm",
+            config={**cfg["sfm"], "num_threads": threads, "seed": seed},
+        )
+    t1, c1 = time.perf_counter(), time.process_time()
+    m = register_stage(
+        work / "sfm", site.path / "cloud.las", work / "register",
+        poses_csv=photos / "poses.csv", image_dir=photos / "images",
+        truth_cameras=photos / "truth" / "cameras.csv",
+        config={**cfg["register"], "seed": seed},
+    )  # fmt: skip
+    t2, c2 = time.perf_counter(), time.process_time()
+    cams = cameras_from_table(read_table(work / "register" / "cameras_world.parquet"))
+    det = read_yolo_labels(photos / "labels", photos / "images")
+    return {
+        "cams": {} if m.get("degraded") else cams,
+        "truth_cams": cameras_from_table(pd.read_csv(photos / "truth" / "cameras.csv")),
+        "det": det,
+        "roi_cfg": cfg.get("roi", {}),
+        "stats": {
+            "sfm_wall_s": t1 - t0,
+            "sfm_cpu_s": c1 - c0,
+            "register_wall_s": t2 - t1,
+            "register_cpu_s": c2 - c1,
+            "registered": f"{s.metrics.get('registered')}/{s.metrics.get('n_images')}",
+            "sfm_points": s.metrics.get("n_points"),
+            "centre_err_m": m.get("centre_rmse_m"),
+            "icp_inlier_rmse_mm": 1000 * m.get("point_to_plane_rmse_m", np.nan),
+            "register_degraded": bool(m.get("degraded")),
+            "degraded_reason": m.get("degraded_reason", ""),
+            "n_boxes": len(det),
+        },
+    }
+
+
+def back_project(site: Site, cams, det: pd.DataFrame, roi_cfg) -> tuple[list, dict]:
+    """ROIs (index arrays into ``site.xyz``) from the boxes; roi wall / CPU seconds."""
+    from jointmap.roi.backproject import rois_from_boxes
+
+    keys = ("margin_frac", "min_points", "merge_overlap")
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = rois_from_boxes(
+        site.xyz, cams, det, spacing_m=site.spacing, **{k: roi_cfg[k] for k in keys if k in roi_cfg}
+    )
+    mem = res.members
+    rois = []
+    if len(mem):
+        rid = mem["roi_id"].to_numpy()
+        pid = mem["point_id"].to_numpy(np.int64)
+        order = np.argsort(rid, kind="stable")
+        _, starts = np.unique(rid[order], return_index=True)
+        rois = [np.sort(c) for c in np.split(pid[order], starts[1:])]
+    return rois, {"roi_wall_s": time.perf_counter() - t0, "roi_cpu_s": time.process_time() - c0}
+
+
+def perturb_detections(det: pd.DataFrame, cams, rng, *, miss=0.1, false=0.1, shift_px=5.0):
+    """Missed (``miss``), false (``false`` x the box count, random position, median size)
+    and shifted (N(0, shift_px) per axis and box) detections, clipped to the image."""
+    keep = det[rng.uniform(size=len(det)) >= miss].copy()
+    d = rng.normal(0.0, shift_px, (len(keep), 2))
+    keep[["x1", "x2"]] = keep[["x1", "x2"]].to_numpy() + d[:, :1]
+    keep[["y1", "y2"]] = keep[["y1", "y2"]].to_numpy() + d[:, 1:]
+    bw = float(np.median(det["x2"] - det["x1"]))
+    bh = float(np.median(det["y2"] - det["y1"]))
+    names = sorted(set(det["image"]) & set(cams))
+    rows = []
+    for _ in range(int(round(false * len(det)))):
+        if not names:
+            break
+        im = names[int(rng.integers(len(names)))]
+        c = cams[im]
+        x1 = rng.uniform(0, max(1.0, c.width - bw))
+        y1 = rng.uniform(0, max(1.0, c.height - bh))
+        rows.append({"image": im, "x1": x1, "y1": y1, "x2": x1 + bw, "y2": y1 + bh,
+                     "score": 1.0, "class": 0})  # fmt: skip
+    out = pd.concat([keep, pd.DataFrame(rows)], ignore_index=True) if rows else keep
+    for im, c in cams.items():
+        m = out["image"] == im
+        out.loc[m, ["x1", "x2"]] = out.loc[m, ["x1", "x2"]].clip(0, c.width)
+        out.loc[m, ["y1", "y2"]] = out.loc[m, ["y1", "y2"]].clip(0, c.height)
+    return out[(out["x2"] > out["x1"] + 1) & (out["y2"] > out["y1"] + 1)].reset_index(drop=True)
+
+
+def truth3d_rois(site: Site, margin: float = 0.10, min_points: int = 200) -> list:
+    """The previous benchmark's ROIs: truth facets' axis-aligned 3D boxes + ``margin``."""
+    local = site.local
+    tree = cKDTree(local)
+    ids, counts = np.unique(site.fid[site.fid >= 0], return_counts=True)
+    order = np.argsort(site.fid, kind="stable")
+    starts = np.searchsorted(site.fid[order], ids)
+    out = []
     for s0, n in zip(starts, counts, strict=True):
         if n < min_points:
             continue
         p = local[order[s0 : s0 + n]]
-        boxes.append((p.min(axis=0), p.max(axis=0)))
-    return boxes
-
-
-def rois_from(tree: cKDTree, local: np.ndarray, boxes, *, margin: float, shifts=None):
-    """Point indices inside each box grown by ``margin`` and moved by ``shifts[i]``."""
-    out = []
-    for i, (lo, hi) in enumerate(boxes):
-        d = np.zeros(3) if shifts is None else shifts[i]
-        lo2, hi2 = lo - margin + d, hi + margin + d
-        c, half = (lo2 + hi2) / 2, (hi2 - lo2) / 2
+        lo, hi = p.min(axis=0) - margin, p.max(axis=0) + margin
+        c, half = (lo + hi) / 2, (hi - lo) / 2
         cand = np.asarray(tree.query_ball_point(c, float(np.linalg.norm(half))), np.int64)
-        if len(cand):
-            cand = cand[np.all(np.abs(local[cand] - c) <= half, axis=1)]
+        cand = cand[np.all(np.abs(local[cand] - c) <= half, axis=1)] if len(cand) else cand
         if len(cand) >= 50:
             out.append(np.sort(cand))
     return out
 
 
-def in_plane_dirs(rng, n: int, normal_hint: np.ndarray) -> np.ndarray:
-    """Random unit vectors perpendicular to ``normal_hint`` (box shifts in the image plane)."""
-    v = rng.normal(size=(n, 3))
-    v -= np.outer(v @ normal_hint, normal_hint)
-    return v / np.linalg.norm(v, axis=1, keepdims=True)
-
-
-def perturbed_boxes(rng, boxes, local, *, miss=0.1, false=0.1):
-    keep = [b for b in boxes if rng.uniform() >= miss]
-    size = np.median(np.array([hi - lo for lo, hi in boxes]), axis=0)
-    for i in rng.choice(len(local), size=int(round(false * len(boxes))), replace=False):
-        keep.append((local[i] - size / 2, local[i] + size / 2))
-    return keep
-
-
-class Site:
-    def __init__(self, path: Path):
-        from jointmap.ingest import flag_outliers
-        from jointmap.io.cloud import read_cloud
-
-        self.path = path
-        xyz = read_cloud(path / "cloud.las").xyz
-        fid = pd.read_parquet(path / "truth" / "points.parquet")["facet_id"].to_numpy()
-        keep = ~flag_outliers(xyz)  # as the segment stage drops the ingest flags
-        self.xyz, self.fid = xyz[keep], fid[keep]
-        self.local = self.xyz - self.xyz.min(axis=0)
-        self.tree = cKDTree(self.local)
-        self.tf = pd.read_parquet(path / "truth" / "facets.parquet")
-        self.ts = pd.read_parquet(path / "truth" / "sets.parquet")
-        self.boxes = facet_boxes(self.local, self.fid)
-        c = self.local - self.local.mean(axis=0)
-        self.face_normal = np.linalg.eigh(np.cov(c[::50].T))[1][:, 0]
-
-    def run(self, rois=None) -> dict:
-        from jointmap.evaluate.metrics import evaluate_segmentation
-        from jointmap.segment import segment_cloud
-
-        t0, c0 = time.perf_counter(), time.process_time()
-        res = segment_cloud(self.xyz, rois=rois)
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        m = evaluate_segmentation(self.fid, res.plane_id, self.tf, res.planes, self.ts, res.sets)
-        out = {k: m.get(k, np.nan) for k in COLS}
-        out["cpu_s"] = cpu
-        out["wall_s"] = wall
-        out["n_planes"] = len(res.planes)
-        out["n_rois"] = len(rois) if rois is not None else 0
-        out["roi_share"] = len(np.unique(np.concatenate(rois))) / len(self.xyz) if rois else 1.0
-        return out
-
-
-def ablation(site: Site, seed: int, margin: float) -> list[dict]:
-    rng = np.random.default_rng(seed)
-    rows = [{"mode": "unguided", **site.run()}]
-    rows.append(
-        {
-            "mode": "guided, truth boxes",
-            **site.run(rois_from(site.tree, site.local, site.boxes, margin=margin)),
-        }
-    )
-    boxes = perturbed_boxes(rng, site.boxes, site.local)
-    det = 5 * MM_PER_PX / 1000 * in_plane_dirs(rng, len(boxes), site.face_normal)
-    reg = 0.005 * in_plane_dirs(rng, 1, site.face_normal)[0]
-    rows.append({"mode": "guided, perturbed boxes",
-                 **site.run(rois_from(site.tree, site.local, boxes, margin=margin,
-                                      shifts=det + reg))})  # fmt: skip
-    return rows
-
-
-def sensitivity(site: Site, seed: int) -> list[dict]:
-    rows = []
-    grid = [("operating point", 0.0, 0.10, 5.0, 5.0)]
-    grid += [("margin_m", v, v, 5.0, 5.0) for v in (0.02, 0.30)]
-    grid += [("box_offset_px", v, 0.10, v, 5.0) for v in (0.0, 15.0)]
-    grid += [("registration_mm", v, 0.10, 5.0, v) for v in (0.0, 30.0)]
-    for param, value, margin, px, mm in grid:
-        rng = np.random.default_rng(seed)  # the same box directions at every level
-        det = px * MM_PER_PX / 1000 * in_plane_dirs(rng, len(site.boxes), site.face_normal)
-        reg = mm / 1000 * in_plane_dirs(rng, 1, site.face_normal)[0]
-        rois = rois_from(site.tree, site.local, site.boxes, margin=margin, shifts=det + reg)
-        rows.append({"varied": param, "value": value, "margin_m": margin, "box_offset_px": px,
-                     "registration_mm": mm, **site.run(rois)})  # fmt: skip
-    return rows
+def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
+    scenario, n = spec.split(":")
+    d = prepare(scenario, int(n), a.seed, a.n_images, *a.image_size)
+    site = Site(d)
+    print(f"{spec}: {len(site.xyz)} points, spacing {site.spacing:.4f} m", file=sys.stderr)
+    base = {"scenario": scenario, "n_points": int(n), "generator": generator_of(d)}
+    rows, profiles = [], []
+    img = image_path(site, CACHE / "work" / f"{scenario}_{n}", a.threads, a.reuse_sfm)
+    reg = {**base, **img["stats"]}
+    print(reg, file=sys.stderr, flush=True)
+    cams, det = img["cams"], img["det"]
+    for mode in a.modes:
+        row = {**base, "mode": MODE_NAMES[mode]}
+        prof = a.profile and mode in ("unguided", "labels")
+        if mode == "unguided":
+            r = site.segment(profile=prof)
+        elif mode == "truth3d":
+            r = site.segment(truth3d_rois(site))
+        else:
+            cm = img["truth_cams"] if "truth" in mode else cams
+            if not cm:
+                row["note"] = "registration degraded: the workflow segments unguided"
+                rows.append(row)
+                print(row, file=sys.stderr, flush=True)
+                continue
+            boxes = det
+            if mode.startswith("perturbed"):
+                boxes = perturb_detections(det, cm, np.random.default_rng(a.seed))
+            rois, t = back_project(site, cm, boxes, img["roi_cfg"])
+            row.update(t, n_boxes=len(boxes))
+            if not rois:
+                row["note"] = "no ROI: unguided fallback"
+                rois = None
+            r = site.segment(rois, same_cap=mode.endswith("same_cap"), profile=prof)
+        if "_profile" in r:
+            profiles.append(f"### {spec}, {row['mode']}\n\n```\n{r.pop('_profile')}```\n")
+        row.update(r)
+        rows.append(row)
+        print({k: v for k, v in row.items()}, file=sys.stderr, flush=True)
+    unguided = [r for r in rows if r["mode"] == "unguided"]
+    for r in rows:
+        if unguided and "segment_cpu_s" in r:
+            r["seg_speedup_cpu"] = unguided[0]["segment_cpu_s"] / r["segment_cpu_s"]
+            r["seg_speedup_wall"] = unguided[0]["segment_wall_s"] / r["segment_wall_s"]
+    return rows, reg, profiles
 
 
 def _md(df: pd.DataFrame) -> str:
@@ -193,78 +365,67 @@ def _md(df: pd.DataFrame) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
-    ap.add_argument("--seeds", nargs="+", type=int, default=[1])
-    ap.add_argument("--n-points", type=int, default=300_000)
-    ap.add_argument("--margin", type=float, default=0.10, help="ROI margin (m)")
-    ap.add_argument("--no-sensitivity", action="store_true")
-    ap.add_argument(
-        "--sensitivity",
-        nargs="+",
-        default=["limestone_blocky"],
-        help="scenarios of the sensitivity study (the paper: Scene A)",
-    )
+    ap.add_argument("--sites", nargs="+", default=list(DEFAULT_SITES),
+                    help="scenario:n_points entries")  # fmt: skip
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--n-images", type=int, default=12)
+    ap.add_argument("--image-size", default="1024x768")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--modes", nargs="+", default=["unguided", "labels", "perturbed"],
+                    choices=MODES)  # fmt: skip
+    ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--reuse-sfm", action="store_true",
+                    help="reuse a cached sfm/ of the site (its wall time is reported)")  # fmt: skip
     ap.add_argument("--out", type=Path, default=RESULTS / "guided.md")
     a = ap.parse_args(argv)
+    a.image_size = tuple(int(x) for x in a.image_size.lower().split("x"))
     logging.basicConfig(level=logging.WARNING)
     t_all = time.perf_counter()
-    abl, sens = [], []
-    for sc in a.scenarios:
-        for seed in a.seeds:
-            site = Site(site_dir(sc, a.n_points, seed))
-            for r in ablation(site, seed, a.margin):
-                abl.append({"scenario": sc, "seed": seed, **r})
-                print(abl[-1], file=sys.stderr, flush=True)
-            if not a.no_sensitivity and seed == a.seeds[0] and sc in a.sensitivity:
-                for r in sensitivity(site, seed):
-                    sens.append({"scenario": sc, **r})
-                    print(sens[-1], file=sys.stderr, flush=True)
-    A = pd.DataFrame(abl)
-    agg = A.groupby("mode", sort=False)[COLS + ["cpu_s", "wall_s", "roi_share"]].mean()
-    agg = agg.reset_index()
-    base = agg.loc[agg["mode"] == "unguided", "cpu_s"].iloc[0]
-    agg["cpu speed-up"] = base / agg["cpu_s"]
+    rows, regs, profiles = [], [], []
+    for spec in a.sites:
+        r, g, p = run_site(spec, a)
+        rows += r
+        regs.append(g)
+        profiles += p
+    A = pd.DataFrame(rows)
+    acc = ["scenario", "n_points", "mode", "roi_share", "n_rois", *COLS, "n_planes"]
+    tim = ["scenario", "n_points", "mode", "roi_wall_s", "roi_cpu_s", "segment_wall_s",
+           "segment_cpu_s", "seg_speedup_cpu", "seg_speedup_wall", "n_working",
+           "voxel_m"]  # fmt: skip
+    acc = [c for c in acc if c in A]
+    tim = [c for c in tim if c in A]
+    cmd = " ".join(argv if argv is not None else sys.argv[1:])
+    load = os.getloadavg()[0]
     parts = [
-        "# Guided vs unguided segmentation (Table 7-like) and ROI sensitivity (Table 12-like)",
+        "# Guided vs unguided segmentation (Table 7-like), ROIs back-projected from photographs",
         "",
-        f"`python benchmarks/guided.py {' '.join(argv if argv is not None else sys.argv[1:])}`"
-        f" — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, "
-        f"{os.cpu_count()} CPUs (shared), {a.n_points} points per site, ROI margin "
-        f"{a.margin} m, {time.perf_counter() - t_all:.0f} s in all.",
+        f"`python benchmarks/guided.py {cmd}` — {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, "
+        f"{platform.machine()}, {os.cpu_count()} CPUs shared with other jobs (load average "
+        f"{load:.1f} at the end), {time.perf_counter() - t_all:.0f} s in all; generator "
+        f"hash of each site in the tables (current: {synth_hash()}).",
         "",
-        "ROIs are the truth facets' boxes (guided, truth boxes) or those boxes with 10 % "
-        f"missed, 10 % false, a 5 px detection offset ({5 * MM_PER_PX:.0f} mm at the paper's "
-        "geometry) and a 5 mm registration shift (perturbed). Time: segmentation + "
-        "parameters, CPU seconds of the process (the machine is shared: wall times are "
-        "noisy); roi_share: share of the cloud inside at least one ROI.",
+        "ROIs: the renderer's label boxes of the photographs (labels mode) back-projected "
+        "through the cameras of this run's sfm + register (z-buffer visibility, the roi "
+        "config of config.yaml); perturbed: 10 % missed, 10 % false, N(0, 5 px) shift. "
+        "Times: segmentation + parameters (segment_cloud), wall and process CPU s (all "
+        "threads); seg_speedup = unguided / guided. roi_share: share of the (outlier-free) "
+        "cloud inside at least one ROI; n_working / voxel_m: the working set segment_cloud "
+        "thinned the active points to.",
         "",
-        "## Ablation, mean over sites",
+        "## Image path per site (sfm + register, labels)",
         "",
-        _md(agg),
+        _md(pd.DataFrame(regs)),
         "",
-        f"The truth boxes cover {100 * agg['roi_share'].iloc[1]:.0f} % of the cloud on these "
-        "sites (their facets tile the face and axis-aligned boxes of inclined facets overlap), "
-        "so guided segmentation still processes that share of the points and can save little "
-        "time here; the paper's 48 % needs ROIs that leave much of the cloud out.",
+        "## Accuracy",
         "",
-        "## Ablation, per site",
+        _md(A[acc]),
         "",
-        _md(A),
+        "## Times",
+        "",
+        _md(A[tim]),
     ]
-    if sens:
-        S = pd.DataFrame(sens)
-        mean = S.groupby(["varied", "value"], sort=False)[COLS + ["cpu_s"]].mean().reset_index()
-        parts += [
-            "",
-            "## Sensitivity (one factor at a time around margin 0.10 m, 5 px, 5 mm), mean "
-            f"over {', '.join(sorted(set(S['scenario'])))}",
-            "",
-            _md(mean),
-            "",
-            "## Sensitivity, per scenario",
-            "",
-            _md(S),
-        ]
+    if profiles:
+        parts += ["", "## Profiles (cProfile, cumulative)", "", *profiles]
     text = "\n".join(parts) + "\n"
     print(text)
     a.out.parent.mkdir(parents=True, exist_ok=True)

@@ -143,6 +143,30 @@ properties:
         maximum: 1
         default: 0.6
         description: share of ICP residuals under half the TLS spacing for a trusted result
+      icp_min_track_length:
+        type: integer
+        minimum: 2
+        maximum: 100
+        default: 3
+        description: SfM points used by the ICP are seen in at least this many images
+      icp_max_error_px:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 100
+        default: 1.0
+        description: ICP points' reprojection error bound (px; at least 3 x the median)
+      icp_min_tri_angle_deg:
+        type: number
+        minimum: 0
+        maximum: 90
+        default: 2.0
+        description: ICP points' smallest triangulation angle (deg)
+      icp_min_points:
+        type: integer
+        minimum: 10
+        maximum: 1000000
+        default: 300
+        description: fewer selected ICP points than this relaxes the selection
   detect:
     type: object
     additionalProperties: false

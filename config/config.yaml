@@ -49,6 +49,15 @@ register:
   global_min_fitness: 0.6        # global registration: share of SfM points on the TLS surface
   min_inlier_share: 0.3          # ICP inlier share below this -> degraded (unguided fallback)
   min_share_below_half_spacing: 0.6  # ICP residuals under s/2 below this share -> degraded
+  # SfM points the ICP uses (all are reported): the well-triangulated ones. A short track,
+  # a large reprojection error or a small triangulation angle means a poor depth. Raising
+  # the track length lowers the RMSE but leaves the ICP fewer, more central points and a
+  # worse pose (benchmarks: README, Registration accuracy); fewer than icp_min_points
+  # selected relaxes the selection (logged).
+  icp_min_track_length: 3        # images a point is seen in (>=)
+  icp_max_error_px: 1.0          # reprojection error (px, <=; at least 3 x the median)
+  icp_min_tri_angle_deg: 2.0     # largest angle between two of the point's rays (deg, >=)
+  icp_min_points: 300            # fewer selected points -> the selection is relaxed
 
 detect:
   # Image-side discontinuity detector (improved YOLOv8, paper section 2.2). A site with images

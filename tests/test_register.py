@@ -22,6 +22,8 @@ from jointmap.register import (
     scaled_icp,
     umeyama,
 )
+from jointmap.register.icp import final_inliers
+from jointmap.register.stage import select_icp_points
 
 
 def _known(seed=0, s=2.5):
@@ -110,7 +112,8 @@ def test_register_stage_fixes_gnss_noise(registered):
     assert m["centre_rmse_m"] < 0.2 * m["similarity_centre_rmse_m"]
     assert 0.001 < m["point_to_plane_rmse_m"] < 0.05
     assert m["share_below_half_spacing"] > 0.5 and m["icp_converged"]
-    assert m["inlier_correspondences"] > 0.8 * m["n_sparse_points"]
+    assert m["n_icp_points"] > 0.8 * m["n_sparse_points"]
+    assert m["inlier_correspondences"] > 0.8 * m["n_icp_points"]
     tr = json.loads((out / "transform.json").read_text())
     M = np.array(tr["matrix"])
     assert M.shape == (4, 4) and tr["scale"] == pytest.approx(np.cbrt(np.linalg.det(M[:3, :3])))
@@ -121,6 +124,75 @@ def test_register_stage_fixes_gnss_noise(registered):
     assert cams["registered"].sum() == 8 and cams["x"].min() > 400_000  # world UTM frame
     res = read_table(out / "residuals.parquet")
     assert len(res) == m["n_sparse_points"] and {"residual_m", "inlier"} <= set(res.columns)
+    # the metrics are the stated statistics of the written residuals
+    r = res["residual_m"].to_numpy()
+    inl = res["inlier"].to_numpy()
+    assert inl.sum() == m["inlier_correspondences"] and (res["icp_point"] | ~inl).all()
+    assert m["point_to_plane_rmse_m"] == pytest.approx(np.sqrt(np.mean(r[inl] ** 2)), rel=1e-6)
+    assert m["point_to_plane_rmse_all_m"] == pytest.approx(np.sqrt(np.nanmean(r**2)), rel=1e-6)
+    assert m["share_below_half_spacing"] == pytest.approx(
+        np.mean(np.abs(np.nan_to_num(r, nan=np.inf)) < m["half_spacing_m"])
+    )
+    assert np.abs(r[inl]).max() <= 3.0 * m["point_to_plane_sigma_m"] + 1e-12
+    d = res["distance_m"].to_numpy()
+    assert m["inlier_rmse_p2p_m"] == pytest.approx(np.sqrt(np.mean(d[inl] ** 2)), rel=1e-6)
+
+
+def test_target_surface_normals_on_demand_match_pca():
+    from scipy.spatial import cKDTree
+
+    from jointmap.register import TargetSurface
+
+    rng = np.random.default_rng(2)
+    xyz = _surface(20_000, rng)
+    surf = TargetSurface.build(xyz)
+    idx = rng.choice(len(xyz), 500, replace=False)
+    _, nb = cKDTree(xyz).query(xyz[idx], k=16)
+    P = xyz[nb] - xyz[nb].mean(axis=1, keepdims=True)
+    expect = np.linalg.eigh(np.einsum("nki,nkj->nij", P, P))[1][:, :, 0]
+    got = surf.normals_at(idx)
+    assert np.allclose(np.abs(np.einsum("ij,ij->i", got, expect)), 1.0, atol=1e-9)
+    assert np.isnan(surf._normals).any()  # only the queried points were computed
+    vox = TargetSurface.build(xyz, voxel=0.5)
+    key = np.unique(np.floor(xyz / 0.5).astype(np.int64), axis=0)
+    assert len(vox.xyz) == len(key)
+
+
+def test_final_inliers_are_the_three_sigma_set():
+    rng = np.random.default_rng(3)
+    r = rng.normal(0, 0.004, 5000)
+    r[:250] = rng.uniform(0.05, 0.5, 250) * rng.choice([-1, 1], 250)  # edge outliers
+    r[250:300] = np.nan  # no partner within the correspondence distance
+    inl, sig = final_inliers(r)
+    assert sig == pytest.approx(0.004, rel=0.1)
+    assert not inl[:300].any() and inl[300:].mean() > 0.99
+    rmse = np.sqrt(np.mean(r[inl] ** 2))
+    assert rmse == pytest.approx(0.004, rel=0.08)  # the noise, not the outliers
+
+
+def test_select_icp_points_bounds_and_relaxation(caplog):
+    n = 1000
+    dims = {
+        "track_length": np.where(np.arange(n) < 600, 2, 5),
+        "error": np.where(np.arange(n) % 10 == 0, 3.0, 0.2),
+        "tri_angle_deg": np.where(np.arange(n) % 7 == 0, 0.5, 30.0),
+    }
+    cfg = {"icp_min_track_length": 3, "icp_max_error_px": 1.0, "icp_min_tri_angle_deg": 2.0,
+           "icp_min_points": 100}  # fmt: skip
+    sel, info = select_icp_points(dims, n, cfg)
+    i = np.arange(n)
+    expect = (i >= 600) & (i % 10 != 0) & (i % 7 != 0)
+    assert (sel == expect).all() and info["n_icp_points"] == expect.sum()
+    # too few long tracks: the track bound drops to 2 (and is reported)
+    with caplog.at_level(logging.INFO):
+        sel2, info2 = select_icp_points(dims, n, {**cfg, "icp_min_points": 500})
+    assert info2["icp_min_track_length_used"] == 2
+    assert (sel2 == ((i % 10 != 0) & (i % 7 != 0))).all()
+    # nothing usable: every point (logged)
+    bad = {**dims, "tri_angle_deg": np.zeros(n)}
+    with caplog.at_level(logging.WARNING):
+        sel3, _ = select_icp_points(bad, n, cfg)
+    assert sel3.all() and "ICP uses all" in caplog.text
 
 
 def test_poses_with_missing_images(site, tmp_path, caplog):

@@ -66,7 +66,9 @@ def test_adaptive_schedule_is_scale_equivariant_and_works_at_mm_scale():
     small = adaptive_schedule(0.05 * k, pts, 1.5 * k)
     for a, b in zip(big.voxels[:-1], small.voxels[:-1], strict=True):
         assert b == pytest.approx(a * k, rel=1e-9)
-    assert small.voxels[-1] is None and len(small.voxels) == 3
+    assert small.voxels[-1] is None and len(small.voxels) == len(big.voxels) >= 3
+    v = np.array(small.voxels[:-1])
+    assert (v[:-1] / v[1:] <= 4.0 + 1e-9).all()  # at most 4x between thinned levels
     assert small.max_dist == pytest.approx(big.max_dist * k, rel=1e-9)
     assert small.min_dist == pytest.approx(big.min_dist * k, rel=1e-9)
     assert small.tol_m < big.tol_m  # the paper's 0.5 mm would stop a mm-scale ICP at once
@@ -82,6 +84,19 @@ def test_adaptive_schedule_is_scale_equivariant_and_works_at_mm_scale():
                      min_dist=sched.min_dist, tol=sched.tol_m)  # fmt: skip
     assert res.transform.s == pytest.approx(truth.s, rel=2e-3)
     assert np.median(np.linalg.norm(res.transform.apply(pts) - pts, axis=1)) < 5e-5
+
+
+def test_schedule_uses_the_sfm_ground_sampling_distance_when_coarser():
+    """A dense scan (s = 7 mm) and photographs of 22 mm GSD: the distances follow the GSD."""
+    pts = np.random.default_rng(1).uniform(0, 20, (3000, 3)) * np.r_[1, 1, 0.05]
+    dense = adaptive_schedule(0.007, pts, 2.6)
+    gsd = adaptive_schedule(0.007, pts, 2.6, point_accuracy_m=0.022)
+    assert dense.min_dist == pytest.approx(5 * 0.007)
+    assert gsd.min_dist == pytest.approx(5 * 0.022)
+    assert gsd.voxels[-2] == pytest.approx(3 * 0.022)  # finest thinned level
+    assert adaptive_schedule(0.05, pts, 2.6, point_accuracy_m=0.02) == adaptive_schedule(
+        0.05, pts, 2.6
+    )  # a GSD finer than the TLS spacing changes nothing
 
 
 @pytest.fixture(scope="module")

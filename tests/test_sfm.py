@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from jointmap.errors import InputError
-from jointmap.io import read_cloud, read_table
+from jointmap.io import read_cloud, read_provenance, read_table
 from jointmap.sfm import check_images, run_sfm, sfm_stage
 
 N_IMG, W, H = 8, 640, 480
@@ -73,8 +73,40 @@ def test_sfm_registers_all_good_images(site):
     assert sparse.n_points > 500
     assert {"track_length", "error"} <= set(sparse.dims)
     assert (sparse.dims["track_length"] >= 2).all()
+    assert "tri_angle_deg" in sparse.dims
     assert (out / "model" / "images.bin").exists() and (out / "model" / "points3D.bin").exists()
     assert not list(out.glob(".sfm_work_*"))  # scratch removed
+    steps = read_provenance(out / "images.parquet")["metrics"]
+    assert {"time_extract_s", "time_match_s", "time_map_s"} <= set(steps)
+    assert 0 < steps["time_extract_s"] + steps["time_match_s"] + steps["time_map_s"]
+    assert steps["time_map_s"] < steps["wall_time_s"]
+
+
+def test_triangulation_angles_match_the_camera_centres(site):
+    """tri_angle_deg: the largest angle between two rays of a track, recomputed here from the
+    model's tracks and the camera centres of images.parquet."""
+    import pycolmap
+    from scipy.spatial import cKDTree
+
+    out = site["sfm"]
+    rec = pycolmap.Reconstruction(str(out / "model"))
+    images = read_table(out / "images.parquet").set_index("image")
+    sparse = read_cloud(out / "sparse.laz")
+    tri = np.asarray(sparse.dims["tri_angle_deg"])
+    pts = list(rec.points3D.values())
+    assert len(pts) == len(tri)
+    d, j = cKDTree(np.array([p.xyz for p in pts])).query(sparse.xyz)  # match by position
+    assert d.max() < 1e-4
+    rng = np.random.default_rng(0)
+    for k in rng.choice(len(pts), 50, replace=False):
+        p = pts[j[k]]
+        C = np.array([images.loc[rec.images[e.image_id].name, ["x", "y", "z"]].to_numpy(float)
+                      for e in p.track.elements])  # fmt: skip
+        rays = C - np.asarray(sparse.xyz[k])
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        best = max(np.degrees(np.arccos(np.clip(a @ b, -1, 1))) for a in rays for b in rays)
+        assert tri[k] == pytest.approx(best, abs=0.05)
+    assert 1.0 < np.median(tri) < 90.0  # a facade survey: tens of degrees
 
 
 def test_check_images_skips_corrupt(tmp_path, caplog):

@@ -27,6 +27,7 @@ __all__ = [
     "IcpSchedule",
     "TargetSurface",
     "adaptive_schedule",
+    "final_inliers",
     "point_to_plane",
     "scaled_icp",
 ]
@@ -36,30 +37,53 @@ logger = logging.getLogger(__name__)
 
 @dataclass
 class TargetSurface:
-    """A reference surface: points (local frame), unit normals and their k-d tree."""
+    """A reference surface: points (local frame), their k-d tree and unit normals.
+
+    Normals (PCA over the ``k`` nearest neighbours) are computed on demand, for the points
+    that are some query's nearest neighbour (:meth:`normals_at`), and cached: an ICP of a
+    sparse SfM cloud touches a small share of a 12.8 M-point scan, so the full-resolution
+    level costs one k-d tree, not a neighbourhood analysis of every TLS point.
+    """
 
     xyz: np.ndarray
-    normals: np.ndarray
     tree: cKDTree = field(repr=False)
+    k: int = 16
+    _normals: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
     def build(cls, xyz: np.ndarray, *, voxel: float | None = None, k: int = 16):
-        """Normals by PCA over ``k`` neighbours (after voxel thinning where given)."""
+        """Surface of ``xyz`` (after voxel thinning to cell centroids where given)."""
         xyz = np.asarray(xyz, float)
-        if voxel:
-            key = np.floor(xyz / voxel).astype(np.int64)
-            _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        if voxel and len(xyz):
+            q = np.floor(xyz / voxel).astype(np.int64)
+            q -= q.min(axis=0)
+            dims = q.max(axis=0) + 1
+            key = (q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]
+            _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
             inv = inv.ravel()
-            sums = np.zeros((len(cnt), 3))
-            np.add.at(sums, inv, xyz)
+            sums = np.column_stack([np.bincount(inv, xyz[:, c], len(cnt)) for c in range(3)])
             xyz = sums / cnt[:, None]
-        tree = cKDTree(xyz)
-        k = min(k, len(xyz))
-        _, nb = tree.query(xyz, k=k, workers=-1)
-        P = xyz[nb] - xyz[nb].mean(axis=1, keepdims=True)
-        C = np.einsum("nki,nkj->nij", P, P)
-        _, vec = np.linalg.eigh(C)
-        return cls(xyz, vec[:, :, 0].copy(), tree)
+        return cls(xyz, cKDTree(xyz), int(min(k, len(xyz))))
+
+    @property
+    def normals(self) -> np.ndarray:
+        """Normals of every point ((M, 3); computes the missing ones)."""
+        return self.normals_at(np.arange(len(self.xyz)))
+
+    def normals_at(self, idx: np.ndarray) -> np.ndarray:
+        """Unit normals (len(idx), 3) of the points ``idx`` (sign arbitrary)."""
+        if self._normals is None:
+            self._normals = np.full((len(self.xyz), 3), np.nan)
+        idx = np.asarray(idx, np.int64)
+        todo = np.unique(idx[np.isnan(self._normals[idx, 0])])
+        for s in range(0, len(todo), 500_000):  # bounded memory on large scans
+            j = todo[s : s + 500_000]
+            _, nb = self.tree.query(self.xyz[j], k=self.k, workers=-1)
+            nb = nb.reshape(len(j), -1)
+            P = self.xyz[nb] - self.xyz[nb].mean(axis=1, keepdims=True)
+            _, vec = np.linalg.eigh(np.einsum("nki,nkj->nij", P, P))
+            self._normals[j] = vec[:, :, 0]
+        return self._normals[idx]
 
 
 def point_to_plane(surface: TargetSurface, pts: np.ndarray, max_dist: float = np.inf):
@@ -69,7 +93,7 @@ def point_to_plane(surface: TargetSurface, pts: np.ndarray, max_dist: float = np
     ok = np.isfinite(d)
     r = np.full(len(pts), np.nan)
     j = idx[ok]
-    r[ok] = np.einsum("ij,ij->i", pts[ok] - surface.xyz[j], surface.normals[j])
+    r[ok] = np.einsum("ij,ij->i", pts[ok] - surface.xyz[j], surface.normals_at(j))
     return r, d, idx
 
 
@@ -97,6 +121,8 @@ def adaptive_schedule(
     max_dist_residuals: float = 3.0,
     min_dist_spacings: float = 5.0,
     tol_m: float = 5e-4,
+    point_accuracy_m: float = 0.0,
+    max_level_ratio: float = 4.0,
 ) -> IcpSchedule:
     """ICP distances from the data instead of absolute metres.
 
@@ -112,10 +138,19 @@ def adaptive_schedule(
     = clip(max_dist_residuals * r, 2 x coarsest voxel, L / 2); floor min_dist_spacings * s;
     tolerance min(tol_m, s / 20) (the paper's 0.5 mm on TLS-like spacings, finer for finer
     clouds).
+
+    ``point_accuracy_m``: the moving points' own scale (for SfM points the ground sampling
+    distance, depth / focal length): where it exceeds the TLS spacing, s = point_accuracy_m
+    in the formulas above, since a correspondence distance or voxel finer than the SfM
+    points' error cannot be resolved (a 12.8 M-point scan has s ~ 7 mm, 1024 px photographs
+    a GSD of ~25 mm). Thinned levels are added so that successive voxels differ by at most
+    ``max_level_ratio``.
     """
     s = float(target_spacing)
     if not np.isfinite(s) or s <= 0:
         raise ValueError(f"target spacing must be positive, got {target_spacing}")
+    if np.isfinite(point_accuracy_m) and point_accuracy_m > s:
+        s = float(point_accuracy_m)
     P = np.asarray(moving_xyz, float)
     P = P[np.all(np.isfinite(P), axis=1)]
     if len(P) >= 3:
@@ -131,6 +166,9 @@ def adaptive_schedule(
     fine = fine_voxel_spacings * s
     v0 = float(np.clip(coarse_voxel_residuals * r, fine, max(fine, L / 10)))
     n_coarse = max(1, int(levels) - 1)
+    if v0 > 1.5 * fine:
+        need = 1 + int(np.ceil(np.log(v0 / fine) / np.log(max(1.5, max_level_ratio)) - 1e-9))
+        n_coarse = max(n_coarse, need)
     if n_coarse == 1 or v0 <= 1.5 * fine:
         vox = [v0]
     else:
@@ -152,15 +190,25 @@ class IcpResult:
     transform: Similarity  # src -> target frame
     residual_m: np.ndarray  # signed point-to-plane, per source point (NaN: no partner)
     distance_m: np.ndarray  # NN distance (inf: none within the last max distance)
-    inlier: np.ndarray  # bool, last iteration's trimmed set
+    inlier: np.ndarray  # bool, the final inlier correspondences (final_inliers)
     iterations: int
     converged: bool
     history: list = field(default_factory=list)
+    max_dist_m: float = float("nan")  # final correspondence distance
+    sigma_m: float = float("nan")  # robust sigma (1.4826 MAD) of the final residuals
 
     @property
     def rmse(self) -> float:
+        """Point-to-plane RMSE over the inlier correspondences (see :func:`final_inliers`)."""
         r = self.residual_m[self.inlier]
         return float(np.sqrt(np.mean(r**2))) if len(r) else float("nan")
+
+    @property
+    def inlier_rmse_p2p(self) -> float:
+        """Open3D's ``inlier_rmse``: RMSE of the nearest-neighbour (point-to-point)
+        distances over the inlier correspondences."""
+        d = self.distance_m[self.inlier]
+        return float(np.sqrt(np.mean(d**2))) if len(d) else float("nan")
 
 
 def _robust_sigma(r: np.ndarray) -> float:
@@ -196,7 +244,7 @@ def _icp_level(src, surf, T: Similarity, *, max_dist, min_dist, max_iter, tol, t
             converged = True
             break
         prev = mean_abs
-        p, q_n = P[inl], surf.normals[idx[inl]]
+        p, q_n = P[inl], surf.normals_at(idx[inl])
         c = p.mean(axis=0)
         pc = p - c
         rr = r[inl]
@@ -321,8 +369,24 @@ def scaled_icp(
                 total, T.s, int(inl.sum()), converged)  # fmt: skip
     P = T.apply(src)
     r, d, _ = point_to_plane(full, P, dmax)
-    ok = np.isfinite(r)
-    sig = max(_robust_sigma(r[ok]), 1e-6) if ok.any() else 0.0
-    inlier = ok & (np.abs(np.nan_to_num(r, nan=np.inf)) <= max(3.0 * sig, min_dist / 3))
+    inlier, sig = final_inliers(r)
     r_all, d_all, _ = point_to_plane(full, P)  # residual of every point, no distance cap
-    return IcpResult(T, r_all, d_all, inlier, total, converged, history)
+    return IcpResult(T, r_all, d_all, inlier, total, converged, history, dmax, sig)
+
+
+def final_inliers(r: np.ndarray, k_sigma: float = 3.0) -> tuple[np.ndarray, float]:
+    """The ICP inlier correspondences of the final transform.
+
+    ``r``: signed point-to-plane residuals (m) of the points whose nearest target point lies
+    within the final correspondence distance (NaN elsewhere). Inliers: those with
+    ``|r| <= k_sigma * sigma``, sigma = 1.4826 x the MAD of the finite residuals (a
+    Gaussian's 3-sigma gate, data-derived; Open3D's inlier set is the correspondences within
+    ``max_correspondence_distance``, here additionally trimmed of the SfM outliers on
+    occluding edges and vegetation that a correspondence distance alone keeps).
+    Returns (inlier mask, sigma).
+    """
+    ok = np.isfinite(r)
+    if not ok.any():
+        return ok, float("nan")
+    sig = max(_robust_sigma(r[ok]), 1e-9)
+    return ok & (np.abs(np.nan_to_num(r, nan=np.inf)) <= k_sigma * sig), sig

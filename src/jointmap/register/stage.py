@@ -11,7 +11,9 @@ Outputs under ``out_dir`` (DESIGN.md, register row):
 ``residuals.parquet``
     one row per sparse SfM point: point_index, x, y, z (world), residual_m (signed
     point-to-plane to the TLS surface, NaN where no TLS point is near), distance_m (to the
-    nearest TLS point), inlier (used by the final ICP iteration), track_length, error_px.
+    nearest TLS point), icp_point (selected for the ICP: :func:`select_icp_points`), inlier
+    (an ICP inlier correspondence: :func:`jointmap.register.icp.final_inliers`),
+    track_length, error_px.
 ``cameras_world.parquet``
     image, x, y, z (centre, world), qw, qx, qy, qz, tx, ty, tz (world -> camera, COLMAP
     cam_from_world), registered, and the camera's intrinsics (camera_model, fx, fy, cx, cy,
@@ -19,9 +21,14 @@ Outputs under ``out_dir`` (DESIGN.md, register row):
 ``metrics.json``
     method, degraded, degraded_reason (and fallback), GNSS correspondences and inliers or
     the global registration's fitness and scale guess, the ICP schedule (voxels, distances),
-    ICP inlier correspondences, point-to-plane RMSE,
-    share of residuals under half the TLS median spacing, and, with truth cameras, the
-    checkpoint camera-centre RMSE before (similarity only) and after ICP.
+    ICP points (n_icp_points) and inlier correspondences, ``point_to_plane_rmse_m`` (RMSE of
+    the signed point-to-plane residuals over the inlier correspondences: the ICP points whose
+    nearest TLS point is within the final correspondence distance and whose residual is
+    within 3 robust sigmas), ``point_to_plane_rmse_all_m`` (every SfM point, no distance
+    cap), ``inlier_rmse_p2p_m`` (Open3D's inlier_rmse: point-to-point distances over the
+    inliers), ``share_below_half_spacing`` (every SfM point's |residual| under half the TLS
+    median spacing, the paper's Table 1 figure), and, with truth cameras, the checkpoint
+    camera-centre RMSE before (similarity only) and after ICP.
 """
 
 from __future__ import annotations
@@ -40,7 +47,7 @@ from scipy.spatial import cKDTree
 
 from jointmap.errors import InputError
 from jointmap.io import atomic_output, read_cloud, read_provenance, read_table, write_table
-from jointmap.register.icp import adaptive_schedule, scaled_icp
+from jointmap.register.icp import TargetSurface, adaptive_schedule, point_to_plane, scaled_icp
 from jointmap.register.similarity import (
     Similarity,
     exif_centres,
@@ -70,6 +77,13 @@ DEFAULTS = {
     "icp_with_scale": True,
     "icp_starts": 32,  # multi-start of the coarse levels (1: trust the initial alignment)
     "icp_start_rot_deg": 15.0,
+    # SfM points used by the ICP (all are still reported): seen in >= this many images,
+    # reprojection error <= max(icp_max_error_px, 3 x the median), triangulation angle >=
+    # icp_min_tri_angle_deg; relaxed (logged) where fewer than icp_min_points would remain
+    "icp_min_track_length": 3,
+    "icp_max_error_px": 1.0,
+    "icp_min_tri_angle_deg": 2.0,
+    "icp_min_points": 300,
     "global_cell_extent": 0.02,  # global-registration height-map cell / TLS in-plane spread
     "global_min_fitness": 0.6,  # share of SfM points on the TLS for a global consensus
     "min_inlier_share": 0.3,  # ICP inlier share below this -> degraded (unguided fallback)
@@ -277,10 +291,15 @@ def register_stage(
                                 cfg, t0)  # fmt: skip
     metrics["similarity_scale"] = T_init.s
 
-    # (c) scaled ICP of the sparse points to the TLS cloud (cropped around them)
-    P0 = T_init.apply(sparse.xyz)
+    # (c) scaled ICP of the well-triangulated sparse points to the TLS cloud (cropped)
+    sel, sel_info = select_icp_points(sparse.dims, len(sparse.xyz), cfg)
+    metrics.update(sel_info)
+    P0 = T_init.apply(sparse.xyz[sel])
+    gsd = _ground_sampling_distance(P0, T_init.apply(reg[["x", "y", "z"]].to_numpy(float)),
+                                    cams_tab)  # fmt: skip
+    metrics["gsd_m"] = gsd
     sched = adaptive_schedule(
-        spacing, P0, init_residual, levels=int(cfg["icp_levels"]),
+        spacing, P0, init_residual, levels=int(cfg["icp_levels"]), point_accuracy_m=gsd,
         coarse_voxel_residuals=float(cfg["icp_coarse_voxel_residuals"]),
         fine_voxel_spacings=float(cfg["icp_fine_voxel_spacings"]),
         max_dist_residuals=float(cfg["icp_max_dist_residuals"]), tol_m=float(cfg["icp_tol_m"]),
@@ -304,9 +323,15 @@ def register_stage(
             T_init=Similarity(1.0, np.eye(3), origin).compose(T_init),
         )
     tls = tls_all[keep]
+    # tangent planes at the scale the SfM points resolve: a neighbourhood of radius
+    # ~2 max(s, GSD) (16 neighbours where the TLS spacing dominates)
+    k_full = int(np.clip(round(np.pi * (2.0 * max(spacing, gsd) / spacing) ** 2), 16, 128))
+    metrics["icp_normal_k"] = k_full
+    surfaces = [TargetSurface.build(tls, voxel=v, k=16 if v else k_full) for v in sched.voxels]
     res = scaled_icp(
-        sparse.xyz, tls, T_init, voxels=sched.voxels, max_dist=sched.max_dist,
-        min_dist=sched.min_dist, max_iter=int(cfg["icp_max_iter"]), tol=sched.tol_m,
+        sparse.xyz[sel], tls, T_init, surfaces=surfaces, voxels=sched.voxels,
+        max_dist=sched.max_dist, min_dist=sched.min_dist, max_iter=int(cfg["icp_max_iter"]),
+        tol=sched.tol_m,
         trim=float(cfg["icp_trim"]), with_scale=bool(cfg["icp_with_scale"]),
         n_starts=int(cfg["icp_starts"]), start_rot_deg=float(cfg["icp_start_rot_deg"]),
         start_trans_m=sched.start_trans_m, seed=seed,
@@ -315,28 +340,39 @@ def register_stage(
     T_world = shift.compose(res.transform)
     T_sim = shift.compose(T_init)
 
-    r = res.residual_m
+    # residuals of every SfM point under the final transform (the ICP used ``sel``)
+    r, dist, _ = point_to_plane(surfaces[-1], res.transform.apply(sparse.xyz))
+    inlier = np.zeros(len(r), bool)
+    inlier[sel] = res.inlier
     finite = np.isfinite(r)
     half = 0.5 * spacing
-    rin = r[res.inlier]
-    inlier_share = float(res.inlier.mean()) if len(r) else 0.0
+    rin = r[inlier]
+    inlier_share = float(res.inlier.mean()) if len(res.inlier) else 0.0
     if not res.converged:
         reasons.append(f"ICP did not converge in {res.iterations} iterations")
     if inlier_share < float(cfg["min_inlier_share"]):
         reasons.append(f"ICP inlier share {inlier_share:.2f} < {cfg['min_inlier_share']}")
     below = float(np.mean(np.abs(np.nan_to_num(r, nan=np.inf)) < half))
-    if below < float(cfg["min_share_below_half_spacing"]):
-        reasons.append(f"only {100 * below:.0f} % of ICP residuals under half the TLS spacing "
-                       f"(< {100 * float(cfg['min_share_below_half_spacing']):.0f} %)")  # fmt: skip
+    # trust check at the scale the SfM points can reach: half of max(TLS spacing, GSD)
+    half_eff = 0.5 * max(spacing, gsd)
+    below_eff = float(np.mean(np.abs(np.nan_to_num(r, nan=np.inf)) < half_eff))
+    if below_eff < float(cfg["min_share_below_half_spacing"]):
+        reasons.append(f"only {100 * below_eff:.0f} % of ICP residuals under half the TLS "
+                       f"spacing or GSD, whichever is larger ({1000 * half_eff:.1f} mm; < "
+                       f"{100 * float(cfg['min_share_below_half_spacing']):.0f} %)")  # fmt: skip
     metrics.update({
         "n_sparse_points": int(len(r)),
-        "inlier_correspondences": int(res.inlier.sum()),
+        "inlier_correspondences": int(inlier.sum()),
         "inlier_ratio": inlier_share,
         "point_to_plane_rmse_m": res.rmse,
+        "point_to_plane_sigma_m": res.sigma_m,
+        "inlier_rmse_p2p_m": res.inlier_rmse_p2p,
         "point_to_plane_rmse_all_m": float(np.sqrt(np.mean(r[finite] ** 2))),
         "tls_median_spacing_m": spacing,
         "half_spacing_m": half,
         "share_below_half_spacing": below,
+        "trust_threshold_m": half_eff,
+        "share_below_trust_threshold": below_eff,
         "share_below_half_spacing_inliers": float(np.mean(np.abs(rin) < half)) if len(rin) else 0.0,
         "scale": T_world.s,
         "icp_iterations": res.iterations,
@@ -345,6 +381,7 @@ def register_stage(
         "icp_voxels_m": [v for v in sched.voxels],
         "icp_max_dist_m": sched.max_dist,
         "icp_min_dist_m": sched.min_dist,
+        "icp_final_dist_m": res.max_dist_m,
         "icp_init_residual_m": sched.init_residual_m,
         "sfm_extent_m": sched.extent_m,
     })  # fmt: skip
@@ -373,12 +410,66 @@ def register_stage(
     resid = pd.DataFrame({
         "point_index": np.arange(len(Pw), dtype=np.int64),
         "x": Pw[:, 0], "y": Pw[:, 1], "z": Pw[:, 2],
-        "residual_m": r, "distance_m": res.distance_m, "inlier": res.inlier,
+        "residual_m": r, "distance_m": dist, "icp_point": sel, "inlier": inlier,
         "track_length": np.asarray(dims.get("track_length", np.zeros(len(Pw))), np.int32),
         "error_px": np.asarray(dims.get("error", np.full(len(Pw), np.nan)), np.float32),
     })  # fmt: skip
     _write_outputs(out, resid, cams_w, metrics, cfg, inputs, wall, T_world, T_sim, res.rmse)
     return metrics
+
+
+def _ground_sampling_distance(points: np.ndarray, centres: np.ndarray, cams_tab) -> float:
+    """Median ground sampling distance (m/px) of the SfM points: distance to the nearest
+    camera centre / focal length (both after the initial alignment); 0 when unknown."""
+    if cams_tab is None or "fx" not in cams_tab or not len(points) or not len(centres):
+        return 0.0
+    fx = float(np.nanmedian(cams_tab["fx"].to_numpy(float)))
+    if not np.isfinite(fx) or fx <= 0:
+        return 0.0
+    depth, _ = cKDTree(centres).query(points)
+    return float(np.median(depth) / fx)
+
+
+def select_icp_points(dims: Mapping, n: int, cfg: Mapping) -> tuple[np.ndarray, dict]:
+    """The SfM points the ICP uses: the well-triangulated ones.
+
+    A sparse point's depth error grows with a short track (few views constrain it), a
+    large reprojection error (a mismatched or edge feature) and a small triangulation angle
+    (``~1 / sin(angle)``). Kept: ``track_length >= icp_min_track_length``, ``error <=
+    max(icp_max_error_px, 3 x median error)`` and ``tri_angle_deg >= icp_min_tri_angle_deg``
+    (dims missing from ``sparse.laz`` are not tested). Where fewer than ``icp_min_points``
+    (or a fifth of the points) pass, the track-length bound is lowered one image at a time,
+    then the selection is dropped (logged).
+
+    Returns (mask (n,), metrics: n_icp_points and the bounds actually applied).
+    """
+    n_min = min(n, max(int(cfg["icp_min_points"]), n // 5))
+    track = np.asarray(dims.get("track_length", np.full(n, 99)), float)
+    err = np.asarray(dims.get("error", np.zeros(n)), float)
+    tri = np.asarray(dims.get("tri_angle_deg", np.full(n, 90.0)), float)
+    e_max = max(float(cfg["icp_max_error_px"]), 3.0 * float(np.median(err))) if n else 0.0
+    base = (err <= e_max) & (tri >= float(cfg["icp_min_tri_angle_deg"]))
+    t_min = int(cfg["icp_min_track_length"])
+    while True:
+        sel = base & (track >= t_min)
+        if sel.sum() >= n_min or t_min <= 2:
+            break
+        t_min -= 1
+    if sel.sum() < n_min:
+        logger.warning("register: only %d well-triangulated SfM points, ICP uses all %d",
+                       int(sel.sum()), n)  # fmt: skip
+        sel, t_min, e_max = np.ones(n, bool), 0, float("inf")
+    elif t_min < int(cfg["icp_min_track_length"]):
+        logger.info("register: ICP points seen in >= %d images (fewer than %d in >= %d)",
+                    t_min, n_min, int(cfg["icp_min_track_length"]))  # fmt: skip
+    logger.info("register: %d of %d SfM points for the ICP (track >= %d, error <= %.2f px, "
+                "angle >= %.1f deg)", int(sel.sum()), n, t_min, e_max,
+                float(cfg["icp_min_tri_angle_deg"]))  # fmt: skip
+    return sel, {
+        "n_icp_points": int(sel.sum()),
+        "icp_min_track_length_used": t_min,
+        "icp_max_error_px_used": e_max,
+    }
 
 
 def _flag(metrics: dict, reasons: list[str]) -> None:
@@ -437,7 +528,8 @@ def _degraded_output(out, images, cams_tab, metrics, reasons, sfm_dir, cloud_pat
     resid = pd.DataFrame({
         "point_index": pd.Series([], dtype="int64"),
         **{c: pd.Series([], dtype="float64") for c in ("x", "y", "z", "residual_m", "distance_m")},
-        "inlier": pd.Series([], dtype="bool"), "track_length": pd.Series([], dtype="int32"),
+        "icp_point": pd.Series([], dtype="bool"), "inlier": pd.Series([], dtype="bool"),
+        "track_length": pd.Series([], dtype="int32"),
         "error_px": pd.Series([], dtype="float32"),
     })  # fmt: skip
     wall = time.perf_counter() - t0

@@ -28,7 +28,7 @@ from jointmap.segment.tiling import segment_tiled
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["segment_config", "read_rois", "segment_stage"]
+__all__ = ["guided_config", "segment_config", "read_rois", "segment_stage"]
 
 
 def segment_config(
@@ -47,6 +47,21 @@ def segment_config(
         raise ValueError(f"unknown segment option {unknown[0]!r} (allowed: {sorted(known)})")
     cfg.update(slope_dip_deg=slope_dip, slope_dip_direction_deg=slope_dip_direction, seed=int(seed))
     return SegmentConfig(**cfg)
+
+
+def guided_config(cfg: SegmentConfig, n_active: int, n_points: int) -> SegmentConfig:
+    """The config of an ROI-guided run: the working set keeps the density of an unguided run.
+
+    :func:`segment_cloud` thins its active points to at most ``max_working_points``. In an
+    unguided run of a large cloud that cap sets the voxel; a guided run with the same cap
+    would spend the points it skipped outside the ROIs on a finer voxel inside them and
+    save no time. Scaling the cap by the ROI share (``n_active / n_points``) gives the
+    guided run the unguided voxel, so it does the unguided work restricted to the ROIs.
+    Below the cap (small clouds) nothing changes.
+    """
+    share = min(1.0, max(0.0, n_active / max(1, n_points)))
+    cap = max(10_000, int(round(cfg.max_working_points * share)))
+    return dataclasses.replace(cfg, max_working_points=min(cfg.max_working_points, cap))
 
 
 def read_rois(members_path: str | Path, n_points: int) -> list[np.ndarray]:
@@ -121,6 +136,8 @@ def segment_stage(
         inv[idx] = np.arange(len(idx))
         rois = [inv[r][inv[r] >= 0] for r in rois_full]
         logger.info("segment: %d ROIs, %d member points", len(rois), sum(map(len, rois)))
+        n_active = int(np.unique(np.concatenate(rois)).size) if rois else 0
+        cfg = guided_config(cfg, n_active, len(idx))
 
     xyz = cloud.xyz if len(idx) == n else cloud.xyz[idx]  # no copy without outliers
     if cfg.tile_max_points and len(idx) > cfg.tile_max_points:

@@ -10,7 +10,8 @@ largest model. It writes, under ``out_dir``::
     images.parquet     image, registered, qw,qx,qy,qz, tx,ty,tz (cam_from_world, SfM frame),
                        x,y,z (centre, SfM frame), n_points2d, n_points3d,
                        mean_reproj_error_px
-    sparse.laz         the SfM points (SfM frame) + track_length, error (px) extra dims
+    sparse.laz         the SfM points (SfM frame) + track_length, error (px) and
+                       tri_angle_deg (largest angle between two rays of the track) dims
 
 The SfM frame is arbitrary (scale, rotation, origin); :mod:`jointmap.register` maps it to
 the world frame.
@@ -215,6 +216,28 @@ def _image_rows(rec, names: Sequence[str]) -> pd.DataFrame:
                "mean_reproj_error_px", "camera_id"]]  # fmt: skip
 
 
+def triangulation_angles(rec, points) -> np.ndarray:
+    """Largest angle (deg) between two viewing rays of each 3D point's track.
+
+    The depth error of a triangulated point grows like ``1 / sin(angle)``: points seen
+    under a small baseline angle are the SfM cloud's least reliable (the register stage
+    selects its ICP points with it). ``points``: ``rec.points3D`` values; float32 (N,).
+    """
+    centres = {i: np.asarray(im.projection_center(), float) for i, im in rec.images.items()
+               if im.has_pose}  # fmt: skip
+    out = np.zeros(len(points), np.float32)
+    for k, p in enumerate(points):
+        ids = {e.image_id for e in p.track.elements}
+        C = np.array([centres[i] for i in ids if i in centres]).reshape(-1, 3)
+        if len(C) < 2:
+            continue
+        v = C - np.asarray(p.xyz, float)
+        v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+        cmin = float(np.clip((v @ v.T).min(), -1.0, 1.0))
+        out[k] = np.degrees(np.arccos(cmin))
+    return out
+
+
 def run_sfm(
     image_dir: str | os.PathLike,
     out_dir: str | os.PathLike,
@@ -257,7 +280,8 @@ def run_sfm(
     -------
     SfmResult
         ``metrics``: n_images, n_corrupt, n_without_exif, registered, registered_share,
-        n_points, mean_reproj_error_px, mean_track_length, matcher, degraded, wall_time_s.
+        n_points, mean_reproj_error_px, mean_track_length, matcher, degraded, the step times
+        time_extract_s, time_match_s, time_map_s, wall_time_s.
     """
     import pycolmap
 
@@ -274,6 +298,7 @@ def run_sfm(
     pycolmap.set_random_seed(int(seed))
     out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=".sfm_work_", dir=out))
+    steps: dict[str, float] = {}
     try:
         db = work / "database.db"
         ext = pycolmap.FeatureExtractionOptions()
@@ -286,12 +311,14 @@ def run_sfm(
         if params is not None:
             reader.camera_params = ",".join(f"{v:.12g}" for v in params)
         logger.info("sfm: extracting features from %d images (CPU)", len(good))
+        t_ext = time.perf_counter()
         pycolmap.extract_features(
             db, image_dir, image_names=good, camera_mode=pycolmap.CameraMode.SINGLE,
             reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu,
         )  # fmt: skip
         with pycolmap.Database.open(db) as database:
             n_priors = database.num_pose_priors()
+        steps["extract_s"] = time.perf_counter() - t_ext
         used = matcher
         if matcher == "auto":
             if len(good) <= EXHAUSTIVE_MAX_IMAGES:
@@ -310,7 +337,10 @@ def run_sfm(
             "sequential": pycolmap.match_sequential,
             "spatial": pycolmap.match_spatial,
         }[used]
+        t_match = time.perf_counter()
         match(db, matching_options=mopt, device=pycolmap.Device.cpu)
+        steps["match_s"] = time.perf_counter() - t_match
+        t_map = time.perf_counter()
         popt = pycolmap.IncrementalPipelineOptions()
         popt.num_threads = int(num_threads)
         popt.random_seed = int(seed)
@@ -319,6 +349,7 @@ def run_sfm(
             popt.ba_refine_extra_params = False
             popt.ba_refine_principal_point = False
         recs = pycolmap.incremental_mapping(db, image_dir, work / "sparse", options=popt)
+        steps["map_s"] = time.perf_counter() - t_map
         if not recs:
             raise SfmFailed(f"{image_dir}: SfM failed, no model (too little overlap/texture?)")
         rec = max(recs.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()))
@@ -345,6 +376,7 @@ def run_sfm(
     xyz = np.array([p.xyz for p in pts], float).reshape(-1, 3)
     track = np.array([p.track.length() for p in pts], np.uint16)
     err = np.array([p.error for p in pts], np.float32)
+    tri = triangulation_angles(rec, pts)
     share = n_reg / max(1, len(good))
     degraded = share < float(min_registered_share)
     if degraded:
@@ -368,6 +400,9 @@ def run_sfm(
         "camera_model": camera_model,
         "intrinsics_fixed": params is not None,
         "degraded": bool(degraded),
+        "max_image_size": int(max_image_size),
+        "max_num_features": int(max_num_features),
+        **{f"time_{k}": v for k, v in steps.items()},
         "wall_time_s": wall,
     }
     cfg = dict(config or {})
@@ -376,7 +411,8 @@ def run_sfm(
     write_table(images, out / "images.parquet", stage=STAGE, config=cfg, inputs=inputs,
                 wall_time_s=wall, extra=extra)  # fmt: skip
     write_table(cameras, out / "cameras.parquet", stage=STAGE, config=cfg, wall_time_s=wall)
-    write_cloud(out / "sparse.laz", xyz, {"track_length": track, "error": err}, scale_m=1e-5)
+    write_cloud(out / "sparse.laz", xyz, {"track_length": track, "error": err,
+                "tri_angle_deg": tri}, scale_m=1e-5)  # fmt: skip
     logger.info(
         "sfm: %d/%d images registered, %d points, reprojection error %.2f px, %.1f s",
         n_reg, len(good), len(xyz), metrics["mean_reproj_error_px"], wall,
@@ -429,5 +465,6 @@ def _degraded_sfm(image_dir, out_dir, reason: str, cfg: Mapping) -> SfmResult:
                 inputs=[image_dir / n for n in good], extra={"metrics": metrics})  # fmt: skip
     write_table(cameras, out / "cameras.parquet", stage=STAGE, config=dict(cfg))
     write_cloud(out / "sparse.laz", np.zeros((0, 3)), {"track_length": np.zeros(0, np.uint16),
-                "error": np.zeros(0, np.float32)}, scale_m=1e-5)  # fmt: skip
+                "error": np.zeros(0, np.float32), "tri_angle_deg": np.zeros(0, np.float32)},
+                scale_m=1e-5)  # fmt: skip
     return SfmResult(out, model_dir, images, cameras, np.zeros((0, 3)), metrics, None)

@@ -1,0 +1,55 @@
+"""ROI-guided segmentation skips the work outside the ROIs (segment.stage.guided_config)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from _synth_planes import make_sets_cloud
+
+from jointmap.segment import segment_cloud
+from jointmap.segment.pipeline import SegmentConfig
+from jointmap.segment.stage import guided_config
+
+
+def test_guided_config_scales_the_working_cap_by_the_roi_share():
+    cfg = SegmentConfig()
+    g = guided_config(cfg, 3_000_000, 12_000_000)
+    assert g.max_working_points == round(cfg.max_working_points * 0.25)
+    assert dataclasses.replace(g, max_working_points=cfg.max_working_points) == cfg
+    assert guided_config(cfg, 12_000_000, 12_000_000) == cfg  # whole cloud: unchanged
+    assert guided_config(cfg, 0, 100).max_working_points == 10_000  # floor
+
+
+@pytest.fixture(scope="module")
+def cloud():
+    # 9 rectangles (3 sets x 3) at 1 cm spacing: ~108 000 points
+    return make_sets_cloud(point_spacing=0.01, clutter=0, seed=4)
+
+
+def test_guided_run_keeps_the_unguided_density_and_does_less_work(cloud):
+    cfg = SegmentConfig(max_working_points=20_000)  # the cap binds for the whole cloud
+    set_of_point = np.where(cloud.label >= 0, cloud.set_of_plane[np.maximum(cloud.label, 0)], -1)
+    roi = np.flatnonzero(set_of_point <= 1)  # sets 0 and 1: two thirds of the points
+    share = len(roi) / len(cloud.xyz)
+    un = segment_cloud(cloud.xyz, config=cfg)
+    gd = segment_cloud(cloud.xyz, rois=[roi], config=guided_config(cfg, len(roi), len(cloud.xyz)))
+    fine = segment_cloud(cloud.xyz, rois=[roi], config=cfg)  # the same cap: a finer voxel
+    assert un.flags["n_working"] <= 20_000
+    # guided: the unguided voxel, about `share` of its working points
+    assert gd.flags["voxel_m"] == pytest.approx(un.flags["voxel_m"], rel=0.1)
+    assert gd.flags["n_working"] == pytest.approx(share * un.flags["n_working"], rel=0.15)
+    # without the scaled cap the ROIs would be thinned less: no work saved
+    assert fine.flags["voxel_m"] < 0.95 * gd.flags["voxel_m"]
+    assert fine.flags["n_working"] > 1.2 * gd.flags["n_working"]
+    # only ROI points are labelled, and the six ROI planes are found
+    assert (gd.plane_id[set_of_point == 2] == -1).all()
+    truth_in_roi = {int(p) for p in np.unique(cloud.label[roi])}
+    found = set()
+    for p in truth_in_roi:
+        lab = gd.plane_id[cloud.label == p]
+        top = np.bincount(lab[lab >= 0]).max() if (lab >= 0).any() else 0
+        if top >= 0.8 * len(lab):
+            found.add(p)
+    assert found == truth_in_roi
