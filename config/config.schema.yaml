@@ -167,6 +167,12 @@ properties:
         maximum: 1000000
         default: 300
         description: fewer selected ICP points than this relaxes the selection
+      icp_scale_search:
+        type: number
+        minimum: 0
+        maximum: 0.5
+        default: 0.08
+        description: relative half-range of the full-resolution ICP scale search (0 = off)
   detect:
     type: object
     additionalProperties: false

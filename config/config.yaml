@@ -58,6 +58,11 @@ register:
   icp_max_error_px: 1.0          # reprojection error (px, <=; at least 3 x the median)
   icp_min_tri_angle_deg: 2.0     # largest angle between two of the point's rays (deg, >=)
   icp_min_points: 300            # fewer selected points -> the selection is relaxed
+  # A near-planar face hardly constrains the ICP's scale (a scaling about a point of a plane
+  # maps the plane onto itself); before the free-scale refinement, scales within
+  # +- icp_scale_search of the coarse result are tried at full resolution (17 steps, short
+  # rigid ICP each) and the best fit is kept. 0 turns it off.
+  icp_scale_search: 0.08
 
 detect:
   # Image-side discontinuity detector (improved YOLOv8, paper section 2.2). A site with images

@@ -88,6 +88,32 @@ def test_scaled_icp_recovers_known_similarity():
     assert (~res.inlier[:150]).mean() > 0.5  # outliers trimmed
 
 
+def _gentle_face(n, rng):
+    """A near-planar face (30 m x 15 m) whose only relief is 0.1-0.15 m steps every 2.5-3 m."""
+    u, v = rng.uniform(0, 30, n), rng.uniform(0, 15, n)
+    return np.column_stack([u, v, 0.15 * np.floor(u / 3.0) + 0.1 * np.floor(v / 2.5)])
+
+
+@pytest.mark.parametrize("search", [0.0, 0.08])
+def test_scale_search_recovers_a_gnss_scale_error_on_a_near_planar_face(search):
+    # a scaling about a point of a plane maps the plane onto itself: the 5 % scale error of
+    # the start is seen only by the steps, at full resolution (scaled_icp's scale search)
+    rng = np.random.default_rng(3)
+    target = _gentle_face(80_000, rng)
+    pts = _gentle_face(4_000, rng) + rng.normal(0, 0.003, (4_000, 3))
+    truth = Similarity(2.0, np.eye(3), np.zeros(3))
+    src = truth.inverse().apply(pts)
+    c = pts.mean(axis=0)
+    init = Similarity(1.05, np.eye(3), (1 - 1.05) * c).compose(truth)
+    res = scaled_icp(src, target, init, voxels=(0.6, None), max_dist=1.0, scale_search=search)
+    err = np.linalg.norm(res.transform.apply(src) - pts, axis=1)
+    if search:
+        assert res.transform.s == pytest.approx(2.0, rel=5e-3)  # 10x better than the start
+        assert np.median(err) < 0.05
+    else:  # without the search the ICP keeps most of the start's scale error
+        assert abs(res.transform.s / 2.0 - 1) > 0.01
+
+
 @pytest.fixture(scope="module")
 def site(tmp_path_factory):
     return sfm_site(tmp_path_factory)

@@ -281,6 +281,8 @@ def scaled_icp(
     start_trans_m: float = 2.0,
     seed: int = 0,
     surfaces: Sequence[TargetSurface] | None = None,
+    scale_search: float = 0.0,
+    scale_steps: int = 17,
 ) -> IcpResult:
     """Register ``src`` (N, 3) to the surface sampled by ``target_xyz`` (M, 3).
 
@@ -308,6 +310,13 @@ def scaled_icp(
         with the smallest robust residual (points without a partner count as the
         correspondence distance) goes on to the finer levels; the search stops at the first
         start whose median residual is under a quarter of ``min_dist``.
+    scale_search, scale_steps : float, int
+        With ``with_scale``: before the free-scale refinement, try ``scale_steps`` scales
+        spread over ``1 +- scale_search`` times the coarse result (about the model centroid),
+        each with a short rigid ICP at full resolution, and keep the one with the smallest
+        robust residual. A near-planar face hardly constrains the scale (a scaling about a
+        point of a plane maps the plane onto itself); only its relief does, and only at full
+        resolution, so a GNSS scale a few per cent off is otherwise kept by the ICP.
     """
     src = np.asarray(src, float)
     T = init if init is not None else Similarity.identity()
@@ -322,18 +331,38 @@ def scaled_icp(
     floors = [min_dist if lvl == n_lv - 1 else max(min_dist, 2.0 * (voxels[lvl] or 0))
               for lvl in range(n_lv)]  # fmt: skip
 
-    def run_levels(T, levels, history, max_iter_lv):
+    def run_levels(T, levels, history, max_iter_lv, free_scale=True):
         dmax, total, converged, inl = max_dist, 0, False, np.zeros(len(src), bool)
         for lvl in levels:
             T, inl, it, converged, dmax = _icp_level(
                 src, surfaces[lvl], T, max_dist=max(dmax, floors[lvl]), min_dist=floors[lvl],
                 max_iter=max_iter_lv, tol=tol, trim=trim,
-                with_scale=with_scale and lvl >= first_scaled, history=history,
+                with_scale=with_scale and free_scale and lvl >= first_scaled, history=history,
             )  # fmt: skip
             total += it
             logger.debug("icp level %d: %d it, scale %.5f, %d inliers, converged %s",
                          lvl, it, T.s, int(inl.sum()), converged)  # fmt: skip
         return T, inl, total, converged, dmax
+
+    def search_scale(T):
+        """The scale of ``1 +- scale_search`` x T's with the best full-resolution fit."""
+        if not (scale_search > 0 and with_scale and scale_steps > 1):
+            return T, 0
+        c0 = T.apply(src).mean(axis=0)
+        cap = floors[-1]
+        best_score, best_T, n_it = np.inf, T, 0
+        for m in np.linspace(1.0 - scale_search, 1.0 + scale_search, scale_steps):
+            S = Similarity(float(m), np.eye(3), (1.0 - m) * c0).compose(T)
+            S, _, it, _, _ = run_levels(S, [n_lv - 1], None, max(10, max_iter // 4), False)
+            n_it += it
+            r, _, _ = point_to_plane(full, S.apply(src), cap)
+            score = float(np.median(np.where(np.isfinite(r), np.abs(r), cap)))
+            if score < best_score:
+                best_score, best_T = score, S
+        logger.info("icp: scale search +-%.0f %% in %d steps: scale %.5f -> %.5f, median "
+                    "residual %.4f m", 100 * scale_search, scale_steps, T.s, best_T.s,
+                    best_score)  # fmt: skip
+        return best_T, n_it
 
     history: list = []
     coarse = list(range(n_lv - 1))
@@ -361,8 +390,15 @@ def scaled_icp(
                 break
         T = best[1]
         logger.info("icp: best of %d starts, coarse median residual %.3f m", n_starts, best[0])
+        T, it = search_scale(T)
+        total += it
         T, inl, it, converged, dmax = run_levels(T, coarse + [n_lv - 1], history, max_iter)
     else:
+        if scale_search > 0 and with_scale and coarse:
+            T, _, it, _, _ = run_levels(T, coarse, None, max(10, max_iter // 3))
+            total += it
+            T, it = search_scale(T)
+            total += it
         T, inl, it, converged, dmax = run_levels(T, list(range(n_lv)), history, max_iter)
     total += it
     logger.info("icp: %d iterations, scale %.5f, %d inliers, converged %s",

@@ -77,6 +77,8 @@ DEFAULTS = {
     "icp_with_scale": True,
     "icp_starts": 32,  # multi-start of the coarse levels (1: trust the initial alignment)
     "icp_start_rot_deg": 15.0,
+    # relative half-range of the full-resolution scale search (icp.scaled_icp); 0: off
+    "icp_scale_search": 0.08,
     # SfM points used by the ICP (all are still reported): seen in >= this many images,
     # reprojection error <= max(icp_max_error_px, 3 x the median), triangulation angle >=
     # icp_min_tri_angle_deg; relaxed (logged) where fewer than icp_min_points would remain
@@ -335,6 +337,7 @@ def register_stage(
         trim=float(cfg["icp_trim"]), with_scale=bool(cfg["icp_with_scale"]),
         n_starts=int(cfg["icp_starts"]), start_rot_deg=float(cfg["icp_start_rot_deg"]),
         start_trans_m=sched.start_trans_m, seed=seed,
+        scale_search=float(cfg["icp_scale_search"]),
     )  # fmt: skip
     shift = Similarity(1.0, np.eye(3), origin)
     T_world = shift.compose(res.transform)
