@@ -71,6 +71,7 @@ REPO = ROOT.parent
 CACHE = ROOT / ".cache" / "guided"
 RESULTS = ROOT / "results"
 sys.path.insert(0, str(ROOT))
+from _report import publish  # noqa: E402
 from segmentation import synth_hash  # noqa: E402  (the generator hash)
 
 DEFAULT_SITES = (
@@ -427,11 +428,7 @@ def main(argv=None) -> int:
     if profiles:
         parts += ["", "## Profiles (cProfile, cumulative)", "", *profiles]
     text = "\n".join(parts) + "\n"
-    print(text)
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = a.out.with_suffix(".md.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, a.out)
+    publish(text, a.out)
     return 0
 
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import platform
 import sys
 from datetime import UTC, datetime
@@ -41,6 +40,7 @@ ROOT = Path(__file__).resolve().parent
 CACHE = ROOT / ".cache" / "register_accuracy"
 RESULTS = ROOT / "results"
 sys.path.insert(0, str(ROOT))
+from _report import publish  # noqa: E402
 from segmentation import synth_hash  # noqa: E402
 
 
@@ -143,11 +143,7 @@ def main(argv=None) -> int:
         df.to_markdown(index=False, floatfmt=".3g"),
         "",
     ])  # fmt: skip
-    print(text)
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = a.out.with_suffix(".md.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, a.out)
+    publish(text, a.out)
     return 0
 
 

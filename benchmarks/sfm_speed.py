@@ -47,6 +47,7 @@ REPO = ROOT.parent
 CACHE = ROOT / ".cache" / "sfm_speed"
 RESULTS = ROOT / "results"
 sys.path.insert(0, str(ROOT))
+from _report import publish  # noqa: E402
 from segmentation import synth_hash  # noqa: E402  (the generator hash, the cache key)
 
 
@@ -163,11 +164,7 @@ def main(argv=None) -> int:
         df.to_markdown(index=False, floatfmt=".3g"),
         "",
     ])  # fmt: skip
-    print(text)
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = a.out.with_suffix(".md.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, a.out)
+    publish(text, a.out)
     return 0
 
 
