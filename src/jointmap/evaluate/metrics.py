@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from jointmap.synth.truth import joint_scanline_spacing
+
 logger = logging.getLogger(__name__)
 
 __all__ = [
@@ -195,19 +197,10 @@ def seen_joint_spacing_m(
     """
     if not set(JOINT_COLUMNS).issubset(truth_facets.columns):
         return math.nan
-    f = truth_facets[(truth_facets["set_id"] == set_id) & (truth_facets["n_points"] >= min_points)]
-    j = f.drop_duplicates("joint_id")
-    if len(j) < 2:
-        return math.nan
-    n = j[["joint_nx", "joint_ny", "joint_nz"]].to_numpy(float)
-    m = np.asarray(mean_normal, float)
-    m = m / np.linalg.norm(m)
-    nm = n @ m
-    ok = np.abs(nm) > 1e-6
-    t = -(j["joint_d"].to_numpy(float)[ok] + n[ok] @ np.asarray(ref_point, float)) / nm[ok]
-    if len(t) < 2:
-        return math.nan
-    return float(np.diff(np.sort(t)).mean())
+    gaps = joint_scanline_spacing(
+        truth_facets, set_id, mean_normal, ref_point, min_points=min_points
+    )
+    return float(gaps.mean()) if len(gaps) else math.nan
 
 
 def evaluate_segmentation(
