@@ -214,7 +214,7 @@ def evaluate(worker_json: Path, data: Path) -> dict:
 
 
 def run_seed(a, seed: int, tag_dir: Path) -> dict:
-    from jointmap.io import atomic_output
+    from detector_ablation import save_run  # benchmarks/ is on sys.path (main)
 
     run_dir = tag_dir / f"peer_s{seed}"
     done = run_dir / "run.json"
@@ -246,14 +246,7 @@ def run_seed(a, seed: int, tag_dir: Path) -> dict:
         "train_wall_seconds": round(wall, 1), "load_avg_1min": [load0, load1],
         "finished_utc": datetime.now(UTC).isoformat(timespec="seconds"), **ev,
     }  # fmt: skip
-    with atomic_output(done) as tmp:
-        tmp.write_text(json.dumps(rec, indent=2) + "\n")
-    print(
-        f"[peer seed {seed}] train {rec['train_seconds']:.0f} s; val mAP@0.5 "
-        f"{ev['val']['map50']:.3f}, test mAP@0.5 {ev['test']['map50']:.3f}, "
-        f"{ev['speed']['images_per_s']:.2f} images/s",
-        flush=True,
-    )
+    save_run(done, rec, f"peer seed {seed}")
     return rec
 
 

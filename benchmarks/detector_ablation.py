@@ -134,6 +134,21 @@ def dataset_hashes(yaml_path: Path) -> dict:
 
 
 # -------------------------------------------------------------------------------------- runs
+def save_run(done: Path, rec: dict, label: str) -> None:
+    """Write a finished run's record (atomically: its presence marks the run done) and
+    print its one-line summary."""
+    from jointmap.io import atomic_output
+
+    with atomic_output(done) as tmp:
+        tmp.write_text(json.dumps(rec, indent=2) + "\n")
+    print(
+        f"[{label}] train {rec['train_seconds']:.0f} s; val mAP@0.5 "
+        f"{rec['val']['map50']:.3f}, test mAP@0.5 {rec['test']['map50']:.3f}, "
+        f"{rec['speed']['images_per_s']:.2f} images/s",
+        flush=True,
+    )
+
+
 def budget_tag(a) -> str:
     return f"img{a.img_size}_e{a.epochs}_b{a.batch}_lr{a.lr:g}_m{a.mosaic:g}_cm{a.close_mosaic}"
 
@@ -183,7 +198,6 @@ def evaluate_run(weights: Path, yaml_path: Path, img_size: int, speed_px: int, o
 
 
 def run_one(a, yaml_path: Path, src: Path, row, seed: int, run_dir: Path) -> dict:
-    from jointmap.io import atomic_output
 
     done = run_dir / "run.json"
     if done.is_file():
@@ -210,14 +224,7 @@ def run_one(a, yaml_path: Path, src: Path, row, seed: int, run_dir: Path) -> dic
         "load_avg_1min": [load0, load1], "eval_seconds": round(time.perf_counter() - t1, 1),
         "finished_utc": datetime.now(UTC).isoformat(timespec="seconds"), **ev,
     }  # fmt: skip
-    with atomic_output(done) as tmp:
-        tmp.write_text(json.dumps(rec, indent=2) + "\n")
-    print(
-        f"[{row[0]} seed {seed}] train {rec['train_seconds']:.0f} s; val mAP@0.5 "
-        f"{ev['val']['map50']:.3f}, test mAP@0.5 {ev['test']['map50']:.3f}, "
-        f"{ev['speed']['images_per_s']:.2f} images/s",
-        flush=True,
-    )
+    save_run(done, rec, f"{row[0]} seed {seed}")
     return rec
 
 
