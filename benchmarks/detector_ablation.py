@@ -82,6 +82,7 @@ SPLITS = ("train", "val", "test")
 LOSS_NAME = {"ciou": "CIoU", "siou": "SIoU"}
 #: the peer row (benchmarks/detector.py, ultralytics; run records in the same folder)
 PEER = ("peer", "ultralytics YOLOv8-n (peer)", False, False, "ciou")
+UNFUSED = "all_unfused"  # speed-only row: the full model without the Conv+BN fold
 
 
 # ------------------------------------------------------------------------------------ setup
@@ -193,7 +194,7 @@ def evaluate_run(weights: Path, yaml_path: Path, img_size: int, speed_px: int, o
     load0 = os.getloadavg()[0]
     res["speed"] = inference_speed(model, images, img_size_px=speed_px, n_images=20, warmup=3)
     res["speed"]["load_avg_1min"] = [load0, os.getloadavg()[0]]
-    res["parameters"] = int(sum(p.numel() for p in model.parameters()))
+    res["parameters"] = load_detector(weights, fuse=False).count_parameters(False)
     return res
 
 
@@ -354,8 +355,9 @@ def render(a, runs: dict, meta: dict) -> str:
             "",
             f"Seed-{sp['seed']} weights of every row, {sp['img_size_px']} px, batch 1, 1 thread, "
             "20 test images per measurement; each round times every row once, in table order "
-            "(the peer in its own venv, Conv+BN fused as ultralytics does; the jointmap model "
-            "runs unfused), so load changes of the shared machine fall alike on all rows. The "
+            "(the peer in its own venv; both the peer and jointmap fold BatchNorm into the "
+            "convolutions for inference, the 'unfused' row is the full model without the fold), "
+            "so load changes of the shared machine fall alike on all rows. The "
             "per-run images/s above were measured right after each run, under whatever load "
             "there was then. Best: the fastest round (as `timeit` advises: the least "
             "disturbed by other jobs); on this machine differences under ~10 % are noise.",
@@ -365,7 +367,11 @@ def render(a, runs: dict, meta: dict) -> str:
         ]
         ips = sp["images_per_s"]
         ref = max(ips["peer"]) if "peer" in ips else None
-        for r in table_rows:
+        speed_rows = list(table_rows)
+        if UNFUSED in ips:
+            at = next(i for i, r in enumerate(speed_rows) if r[0] == "all") + 1
+            speed_rows.insert(at, (UNFUSED, "+ECA +BiFPN +SIoU, BN not folded"))
+        for r in speed_rows:
             if r[0] not in ips:
                 continue
             v = ips[r[0]]
@@ -394,6 +400,10 @@ def speed_pass(a, yaml_path: Path, tag_dir: Path, runs: dict, peer_python: Path)
     per = {k: [] for k in keys}
     models = {k: load_detector(tag_dir / f"{k}_s{a.seeds[0]}" / "weights.pt") for k in keys
               if k != "peer"}  # fmt: skip
+    if "all" in models:  # the same weights with BatchNorm left unfolded, as a baseline
+        models[UNFUSED] = load_detector(tag_dir / f"all_s{a.seeds[0]}" / "weights.pt", fuse=False)
+        keys.insert(keys.index("all") + 1, UNFUSED)
+        per[UNFUSED] = []
     for _ in range(a.speed_rounds):
         for k in keys:
             if k == "peer":

@@ -168,6 +168,28 @@ def test_configs_parameter_counts():
         JointDetector.from_config("huge")
 
 
+@pytest.mark.parametrize("eca, bifpn", [(True, True), (False, False)])
+def test_fuse_conv_bn_same_outputs(eca, bifpn):
+    """Folding BN into the convolutions keeps the eval-mode outputs (the unfused model is the
+    reference) and leaves no BatchNorm; non-trivial running statistics so the fold matters."""
+    torch.manual_seed(0)
+    model = JointDetector(0.25, 0.33, eca=eca, bifpn=bifpn)
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.2, 0.2)
+    model.eval()
+    x = torch.rand(2, 3, 128, 160)
+    with torch.no_grad():
+        ref = model(x)
+        got = model.fuse()(x)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())
+    for r, g in zip(ref, got, strict=True):
+        torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-4)
+
+
 def test_bifpn_weights_non_negative_and_learnable():
     m = tiny()
     ws = [mod.w for mod in m.neck.modules() if hasattr(mod, "eps") and hasattr(mod, "w")]

@@ -20,7 +20,8 @@ SIDECAR = DEFAULT_WEIGHTS.with_suffix(".json")
 def test_weights_match_sidecar():
     side = json.loads(SIDECAR.read_text())
     assert DEFAULT_WEIGHTS.stat().st_size <= 25 * 2**20
-    model = load_detector(DEFAULT_WEIGHTS)  # checks the sidecar's sha256, weights_only=True
+    # checks the sidecar's sha256, weights_only=True; unfused: the trained parameters
+    model = load_detector(DEFAULT_WEIGHTS, fuse=False)
     assert model.config.to_dict() == side["model"]
     assert sum(p.numel() for p in model.parameters()) == side["parameters"]
     assert side["metrics"]["test"]["map50"] > 0.3  # held-out scenario, pycocotools

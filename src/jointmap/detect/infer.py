@@ -233,9 +233,16 @@ def _sha256(path: Path) -> str:
 
 
 def load_detector(
-    path: str | Path, *, sha256: str | None = None, expected_config: dict | str | None = None
+    path: str | Path,
+    *,
+    sha256: str | None = None,
+    expected_config: dict | str | None = None,
+    fuse: bool = True,
 ) -> JointDetector:
     """Load detector weights (``torch.load(weights_only=True)``) in eval mode, on the CPU.
+
+    With ``fuse`` (default) every BatchNorm is folded into its convolution
+    (:meth:`JointDetector.fuse`): same detections, faster inference, not trainable.
 
     The file's SHA-256 is checked against ``sha256`` when given, else against the ``sha256``
     (or ``weights_sha256``) key of a sidecar ``<weights>.json`` next to it, where one exists.
@@ -276,7 +283,8 @@ def load_detector(
     except ValueError as exc:
         msg = str(exc).splitlines()[0]
         raise InputError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
-    return model.eval()
+    model = model.eval()
+    return model.fuse() if fuse else model
 
 
 # ------------------------------------------------------------------------------------ tiling

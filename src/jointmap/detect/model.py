@@ -61,6 +61,26 @@ class Conv(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         return self.act(self.bn(self.conv(x)))
 
+    @torch.no_grad()
+    def fuse(self) -> None:
+        """Fold the BatchNorm (running statistics) into the convolution, for inference.
+
+        ``BN(W * x) = gamma (W * x - mu) / sqrt(var + eps) + beta = W' * x + b'`` with
+        ``W' = W gamma / sqrt(var + eps)`` and ``b' = beta - mu gamma / sqrt(var + eps)``
+        (Ioffe & Szegedy 2015, eq. of the inference transform); the BN becomes an identity.
+        """
+        if isinstance(self.bn, nn.Identity):
+            return
+        bn, conv = self.bn, self.conv
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        fused = nn.Conv2d(
+            conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
+            conv.padding, groups=conv.groups, bias=True,
+        )  # fmt: skip
+        fused.weight.copy_(conv.weight * scale.reshape(-1, 1, 1, 1))
+        fused.bias.copy_(bn.bias - bn.running_mean * scale)
+        self.conv, self.bn = fused.to(conv.weight.device), nn.Identity()
+
 
 class Bottleneck(nn.Module):
     def __init__(self, c: int, shortcut: bool = True):
@@ -295,6 +315,17 @@ class JointDetector(nn.Module):
 
     def forward(self, x: Tensor) -> list[Tensor]:
         return self.head(self.neck(*self.backbone(x)))
+
+    def fuse(self) -> JointDetector:
+        """Fold every Conv's BatchNorm into its convolution (inference only: the fused model
+        gives the same outputs in eval mode, runs faster on the CPU, and can no longer be
+        trained or saved as a checkpoint of this configuration)."""
+        self.eval()
+        for m in self.modules():
+            if isinstance(m, Conv):
+                m.fuse()
+        self.fused = True
+        return self
 
     def count_parameters(self, trainable_only: bool = True) -> int:
         return sum(p.numel() for p in self.parameters() if p.requires_grad or not trainable_only)
