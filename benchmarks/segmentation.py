@@ -292,12 +292,16 @@ NOTES = """## Reading the numbers
   is over set facets, 'recall incl. random' over all. None of the three scenarios needs
   the break family, so the two recall columns agree here.
 * Recall / precision / IoU: truth facets and predicted planes of >= 200 points, greedy
-  one-to-one matching at IoU >= 0.5 (`evaluate_segmentation`). Most unmatched predicted
-  planes of ours lie on `slope_face_other` rock: the walls of height-field steps under
-  overhanging block edges (broken rock of irregular depth, perpendicular to the face; in
-  sandstone_bedded they form a spurious set near 31/195 under the flat bedding). Their
-  relief is long-wavelength (fill relief, 0.25-3 m), so they pass as very wavy planes
-  (fit RMS 3-9 cm, against 0.5-1.5 cm for joints); ours accepts planes that rough.
+  one-to-one matching at IoU >= 0.5 (`evaluate_segmentation`). Unmatched predicted
+  planes of ours (>= 200 points, 9 sites), by the truth of their points: without the
+  planarity test 130 of 169 lay on `slope_face_other` rock, the walls of height-field
+  steps under overhanging block edges (broken rock with 0.25-3 m relief, fit RMS 1.5-6 cm;
+  in sandstone_bedded a spurious set near 31/195), 37 were pieces of a facet matched
+  elsewhere or split facets, 2 merged facets. Ours drops a plane whose noise-corrected
+  relief RMS exceeds 1.5 % of its extent (`plane_max_relief_ratio`; noise = the cloud's
+  measured in-cell scatter) and merges touching pieces of one wavy joint (continuous,
+  no kink, union still planar): 17 rock planes, 24 pieces and 2 merged facets remain; most
+  remaining pieces are coplanar parts of one facet split by scan shadows (0.2-2 m gaps).
 * Dip direction: `evaluate_segmentation` wraps the azimuth difference; a near-vertical
   plane whose fitted upward normal falls on the other side of the horizon than the
   truth's differs by ~180° there although the planes are 1-2° apart. The 'axial' column

@@ -496,6 +496,12 @@ properties:
         maximum: 100000000
         default: 200
         description: smallest plane
+      plane_max_relief_ratio:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.015
+        description: largest noise-corrected relief / extent of a plane (0 keeps all)
       min_points:
         type: integer
         minimum: 3

@@ -147,6 +147,8 @@ segment:
   merge_angle_deg: 8.0           # touching coplanar exposures closer than this are merged
   merge_distance_m: null         # coplanarity tolerance (m); null: max(3 sigma, 2 s)
   min_plane_points: 200          # planes with fewer points are dropped
+  plane_max_relief_ratio: 0.015  # planes whose noise-corrected relief (RMS) exceeds this share of
+                                 #   their extent are not planar: points unassigned (0: keep all)
   ground_max_dip_deg: 5.0        # near-horizontal planes at the toe level are the scanned ground
   ground_band_m: 0.5             #   (within this of the cloud's 1st-percentile height; only when
                                  #   the cloud rises >= 5 m), and are dropped

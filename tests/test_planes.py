@@ -5,8 +5,9 @@ import pytest
 from _synth_planes import UTM, make_sets_cloud, match_planes, rectangle
 
 from jointmap.params.orientation import axial_angle_deg, dip_dipdir2normal, normal2dip_dipdir
+from jointmap.params.trace import plane_frame
 from jointmap.segment import PLANE_COLUMNS, SET_COLUMNS, SegmentConfig, segment_cloud
-from jointmap.segment.planes import fit_plane_lsq, fit_plane_msac
+from jointmap.segment.planes import fit_plane_lsq, fit_plane_msac, relief_ratio
 
 
 @pytest.fixture(scope="module")
@@ -213,3 +214,135 @@ def test_sparse_set_of_small_planes_beside_a_dominant_set():
     assert len(r_sqrt.sets) == 1
     with pytest.raises(ValueError, match="plane_pole_weight"):
         SegmentConfig(plane_pole_weight="area")
+
+
+# ---- planarity: non-planar patches, wavy continuations ------------------------------------
+def _rock(rng, dip, dd, centre, size, rms, lams, spacing=0.02, noise=0.003):
+    """Broken-rock patch: crossed plane waves of wavelengths ``lams`` (amplitude ~ lambda^0.8,
+    scaled to a total relief RMS ``rms``) on a rectangle, plus Gaussian noise."""
+    n = dip_dipdir2normal(dip, dd)[0]
+    e1, e2 = plane_frame(n)
+    u, v = np.meshgrid(np.arange(0, size[0], spacing), np.arange(0, size[1], spacing))
+    u = u.ravel() - size[0] / 2 + rng.uniform(-0.3, 0.3, u.size) * spacing
+    v = v.ravel() - size[1] / 2 + rng.uniform(-0.3, 0.3, v.size) * spacing
+    h = np.zeros(u.size)
+    for lam in lams:
+        th, ph = rng.uniform(0, np.pi), rng.uniform(0, 2 * np.pi)
+        h += lam**0.8 * np.sin(2 * np.pi * (u * np.cos(th) + v * np.sin(th)) / lam + ph)
+    h = h * rms / h.std() + rng.normal(0, noise, u.size)
+    return np.asarray(centre) + u[:, None] * e1 + v[:, None] * e2 + h[:, None] * n
+
+
+def _bend(rng, theta_deg, width_m, size=(4.0, 2.0), spacing=0.025, noise=0.003):
+    """A plane whose slope turns by ``theta_deg`` about the line u = 0: smoothly over about
+    ``width_m`` (integral of a logistic), or as a sharp kink (width 0). Returns (xyz, u)."""
+    n = dip_dipdir2normal(60, 120)[0]
+    e1, e2 = plane_frame(n)
+    u, v = np.meshgrid(np.arange(0, size[0], spacing), np.arange(0, size[1], spacing))
+    u = u.ravel() - size[0] / 2 + rng.uniform(-0.3, 0.3, u.size) * spacing
+    v = v.ravel() + rng.uniform(-0.3, 0.3, v.size) * spacing
+    t = np.tan(np.radians(theta_deg))
+    h = t * width_m * np.logaddexp(0, 4 * u / width_m) / 4 if width_m > 0 else t * np.maximum(u, 0)
+    h = h + rng.normal(0, noise, u.size)
+    return u[:, None] * e1 + v[:, None] * e2 + h[:, None] * n, u
+
+
+def test_relief_ratio_of_wavy_rock_and_of_a_noisy_plane():
+    rng = np.random.default_rng(0)
+    # 4 cm waves of 0.3 m over 1.5 m (5 wavelengths: the plane fit absorbs none of them):
+    # relief RMS = 0.04 / sqrt(2), extent = 2 x 1.5 / sqrt(12) (uniform strip)
+    wav, _ = rectangle(rng, 70, 250, (0, 0, 0), size=(1.5, 1.0), noise=0.002, wavy=(0.04, 0.3))
+    # a flat plane with 12 mm noise, 1.0 x 0.8 m: all of its RMS is noise
+    noisy, _ = rectangle(rng, 30, 40, (5, 0, 0), size=(1.0, 0.8), noise=0.012)
+    xyz = np.concatenate([wav, noisy])
+    lab = np.r_[np.zeros(len(wav), int), np.ones(len(noisy), int)]
+    ratio, relief, noise, ext = relief_ratio(xyz, lab, 2, cell_m=0.04)
+    expect = (0.04 / np.sqrt(2)) / (2 * 1.5 / np.sqrt(12))
+    assert ratio[0] == pytest.approx(expect, rel=0.1)
+    assert ext[0] == pytest.approx(2 * 1.5 / np.sqrt(12), rel=0.03)
+    # the noise is measured, not taken for relief: raw RMS / extent exceeds the default
+    # threshold, the noise-corrected ratio does not
+    q = noisy - noisy.mean(axis=0)
+    raw = np.linalg.svd(q, compute_uv=False)[-1] / np.sqrt(len(q)) / ext[1]
+    assert raw > SegmentConfig().plane_max_relief_ratio
+    assert noise[1] == pytest.approx(0.012, rel=0.15)
+    assert ratio[1] < 0.3 * SegmentConfig().plane_max_relief_ratio
+    # dimensionless: the same scene 10x larger (noise too) has the same ratios
+    # capped at the cloud's noise, the plane's scatter beyond the cap counts as relief
+    rc, _, nc, _ = relief_ratio(xyz, lab, 2, cell_m=0.04, max_noise_m=0.004)
+    assert nc[1] == 0.004
+    assert rc[1] == pytest.approx(np.sqrt((raw * ext[1]) ** 2 - 0.004**2) / ext[1], rel=1e-6)
+    r10 = relief_ratio(10 * xyz, lab, 2, cell_m=0.4)
+    np.testing.assert_allclose(r10[0], ratio, rtol=1e-6)
+    with pytest.raises(ValueError, match="cell_m"):
+        relief_ratio(xyz, lab, 2, cell_m=0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_nonplanar_rock_patch_left_unassigned_plane_kept(seed):
+    rng = np.random.default_rng(seed)
+    plane, _ = rectangle(rng, 50, 80, (0, 0, 0), size=(2.0, 1.5), spacing=0.02, noise=0.003)
+    rock = _rock(rng, 70, 250, (4, 0, 0), (2.0, 1.5), 0.03, (0.8, 1.3, 2.0))
+    xyz = np.concatenate([plane, rock]) + UTM
+    lab = np.r_[np.zeros(len(plane), int), -np.ones(len(rock), int)]
+    off = segment_cloud(xyz, config=SegmentConfig(plane_max_relief_ratio=0))
+    on = segment_cloud(xyz)
+    # without the test the rock is segmented as a (very wavy) plane
+    ids = off.plane_id[lab < 0]
+    assert np.bincount(ids[ids >= 0]).max() > 0.8 * len(rock)
+    assert "n_nonplanar_planes" not in off.flags
+    # with it the rock's points stay unassigned (-1), the real plane is untouched
+    assert np.mean(on.plane_id[lab < 0] == -1) > 0.85
+    assert on.flags["n_nonplanar_planes"] >= 1
+    assert on.flags["n_nonplanar_points"] >= 0.8 * len(rock)
+    iou, _ = match_planes(lab, on.plane_id)
+    assert iou[0] > 0.99
+    assert len(on.planes) == len(off.planes) - on.flags["n_nonplanar_planes"]
+
+
+def test_wavy_continuation_merged_kink_and_step_kept_apart():
+    # a 5 deg turn of one surface over ~1 m is one (wavy) joint: extracted as two planes,
+    # merged by the continuation test; without it (ratio test off) two planes remain
+    p, u = _bend(np.random.default_rng(0), 5.0, 1.0)
+    off = segment_cloud(p + UTM, config=SegmentConfig(plane_max_relief_ratio=0))
+    on = segment_cloud(p + UTM)
+    assert len(off.planes) == 2
+    assert len(on.planes) == 1 and on.flags["n_merged_wavy"] == 1
+    assert np.mean(on.plane_id == 0) > 0.99
+    # the same turn as a sharp kink (two joints meeting) stays two planes
+    p, u = _bend(np.random.default_rng(0), 5.0, 0.0)
+    r = segment_cloud(p + UTM)
+    assert len(r.planes) == 2 and r.flags["n_merged_wavy"] == 0
+    iou, _ = match_planes((u >= 0).astype(int), r.plane_id)
+    assert np.all(iou > 0.9)
+    # two parallel planes edge to edge, 5 cm apart (a step): two planes
+    rng = np.random.default_rng(1)
+    n = dip_dipdir2normal(60, 120)[0]
+    e1, _ = plane_frame(n)
+    a, _ = rectangle(rng, 60, 120, (0, 0, 0), size=(2.0, 2.0), spacing=0.025, noise=0.003)
+    b, _ = rectangle(rng, 60, 120, 2.0 * e1 + 0.05 * n, size=(2.0, 2.0), spacing=0.025, noise=0.003)
+    r = segment_cloud(np.concatenate([a, b]) + UTM)
+    iou, _ = match_planes(np.r_[np.zeros(len(a), int), np.ones(len(b), int)], r.plane_id)
+    assert len(r.planes) == 2 and np.all(iou > 0.95)
+
+
+def test_plane_max_relief_ratio_validated():
+    with pytest.raises(ValueError, match="plane_max_relief_ratio"):
+        SegmentConfig(plane_max_relief_ratio=-0.1)
+
+
+@pytest.mark.parametrize("noise", [0.003, 0.01])
+def test_noise_is_measured_so_a_noisier_small_plane_is_kept(noise):
+    # 0.9 x 0.7 m plane beside a large one: at 10 mm noise its raw RMS / extent (0.019)
+    # exceeds the threshold; the measured cloud noise is taken off
+    rng = np.random.default_rng(7)
+    a, _ = rectangle(rng, 40, 100, (0, 0, 0), size=(3.0, 2.0), spacing=0.02, noise=noise)
+    b, _ = rectangle(rng, 75, 280, (5, 0, 0), size=(0.9, 0.7), spacing=0.02, noise=noise)
+    if noise > 0.005:
+        raw = noise / (2 * 0.9 / np.sqrt(12))
+        assert raw > SegmentConfig().plane_max_relief_ratio
+    r = segment_cloud(np.concatenate([a, b]) + UTM)
+    iou, _ = match_planes(np.r_[np.zeros(len(a), int), np.ones(len(b), int)], r.plane_id)
+    assert np.all(iou > 0.9) and len(r.planes) == 2
+    assert r.flags["n_nonplanar_planes"] == 0
+    assert r.flags["noise_m"] == pytest.approx(noise, rel=0.3)

@@ -197,18 +197,8 @@ def _matches(sets, truth):
     return out
 
 
-#: Known generator defect (issue 3): in sandstone_bedded the broken-rock walls under
-#: overhanging block edges have long-wavelength relief, read as very wavy planes (3-9 cm
-#: RMS) and form a spurious set near 31/195 that takes the bedding's place.
-KNOWN_SET_DEFECTS = {"sandstone_bedded"}
-
-
-def test_set_means_match_truth(run, request):
+def test_set_means_match_truth(run):
     sc, r, truth, _ = run
-    if sc.name in KNOWN_SET_DEFECTS:
-        request.applymarker(
-            pytest.mark.xfail(strict=True, reason="overhang walls form a spurious set (issue 3)")
-        )
     sets = pd.read_parquet(r / "analyse" / "sets.parquet")
     assert 1 <= len(sets) <= len(truth)
     matches = _matches(sets, truth)

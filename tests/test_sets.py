@@ -5,7 +5,7 @@ import pytest
 
 from jointmap.params.fisher import fisher_stats
 from jointmap.params.orientation import axial_angle_deg, dip_dipdir2normal
-from jointmap.segment.sets import assign_sets, find_sets
+from jointmap.segment.sets import assign_sets, find_sets, refine_sets
 
 
 def _scatter(rng, n, dip, dd, sd_deg):
@@ -148,3 +148,39 @@ def test_find_sets_min_set_count_rejects_stray_pairs():
     m = find_sets(v, weights=w, min_set_count=15.0, **kw)  # 3 planes x weight 5
     assert len(m.means) == 1
     assert axial_angle_deg(m.means, dip_dipdir2normal(30, 90)).min() < 3
+
+
+def test_find_sets_count_of_joint_weights_is_not_lost_to_rounding():
+    # 3 joints of 6 coplanar planes each, every pole weighing 1/6 (one unit per joint):
+    # the set holds exactly 3 joints; 6 x (1/6) sums to 2.999... in floating point
+    rng = np.random.default_rng(5)
+    v = _scatter(rng, 18, 45, 200, 2.0)
+    w = np.full(len(v), 1.0 / 6.0)
+    assert np.bincount(np.zeros(len(v), int), w)[0] < 3.0  # the rounding the test is about
+    kw = dict(kde_cone_deg=9, peak_separation_deg=20, min_set_share=0.04, assign_max_deg=30)
+    assert len(find_sets(v, weights=w, min_set_count=3.0, **kw).means) == 1
+    assert len(find_sets(v, weights=w, min_set_count=3.5, **kw).means) == 0
+
+
+def test_refine_sets_moves_mean_to_its_members_and_picks_up_the_far_side():
+    # a set of 30 poles at 80/140 with a tail of 10 poles at 57/144 (23 deg away), started
+    # from a mode 4 deg off on the near side: the tail lies beyond the 25 deg radius of the
+    # start but within it of the members' mean
+    rng = np.random.default_rng(2)
+    core = _scatter(rng, 30, 80, 140, 1.5)
+    tail = _scatter(rng, 10, 57, 144, 1.0)
+    other = _scatter(rng, 15, 20, 300, 2.0)
+    v = np.concatenate([core, tail, other, np.full((1, 3), np.nan)])
+    start = dip_dipdir2normal(np.array([84.0, 20.0]), np.array([138.0, 300.0]))
+    assert np.all(assign_sets(v, start, assign_max_deg=25)[30:40] == -1)
+    lab, means = refine_sets(v, start, assign_max_deg=25)
+    assert np.all(lab[:40] == 0) and np.all(lab[40:55] == 1) and lab[55] == -1
+    for k, sel in ((0, slice(0, 40)), (1, slice(40, 55))):
+        m = np.linalg.eigh(v[sel].T @ v[sel])[1][:, -1]  # axial mean of the members
+        assert axial_angle_deg(means[k], m)[0] < 1e-6
+    assert np.all(means[:, 2] >= 0)
+    # weights pull the mean: the tail weighted 0 leaves the mean on the core
+    wt = np.r_[np.ones(30), np.zeros(10), np.ones(15), 1.0]
+    _, mw = refine_sets(v, start, assign_max_deg=25, weights=wt)
+    mc = np.linalg.eigh(core.T @ core)[1][:, -1]
+    assert axial_angle_deg(mw[0], mc)[0] < 1e-6

@@ -20,10 +20,11 @@ Method (improving on Liu et al. 2026, Sec. 2.3.2):
    inliers of each plane are split into connected exposures (one plane per exposure);
    region growth into edge points, merging of touching coplanar exposures, carry-back to
    all points by a plane distance test; fragments under ``min_plane_points`` and the
-   scanned ground (near-horizontal planes at the cloud's base) are dropped.
+   scanned ground (near-horizontal planes at the cloud's base) and non-planar patches
+   (noise-corrected relief too large for their extent: broken rock) are dropped.
 5. Sets: density peaks of the plane poles (one pole per plane, the coplanar exposures of
    one joint sharing one unit of weight), planes assigned to the nearest set mean within
-   ``plane_assign_max_deg``.
+   ``plane_assign_max_deg``, the means refined to their members' axial means.
 6. Parameters per plane and per set (module :mod:`jointmap.params`); set spacing counts
    coplanar planes of a set as one joint, along a scanline through the site's reference
    point (:func:`jointmap.params.spacing.normal_set_spacing`).
@@ -40,6 +41,7 @@ import numpy as np
 import pandas as pd
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from jointmap.params.aperture import pair_apertures_m
 from jointmap.params.fisher import fisher_stats
@@ -61,13 +63,15 @@ from jointmap.params.trace import (
 from jointmap.segment.normals import local_geometry, median_spacing_m, voxel_downsample
 from jointmap.segment.planes import (
     adjacent_pairs,
+    cloud_noise_m,
     connected_exposures,
     fit_plane_lsq,
     fit_plane_msac,
     grow_labels,
     moments_fit,
+    relief_ratio,
 )
-from jointmap.segment.sets import assign_sets, find_sets
+from jointmap.segment.sets import find_sets, refine_sets
 
 __all__ = ["SegmentConfig", "SegmentResult", "segment_cloud", "PLANE_COLUMNS", "SET_COLUMNS"]
 
@@ -185,6 +189,14 @@ class SegmentConfig:
         parallel planes; None: max(3 sigma_full, 2 s).
     min_plane_points : int
         Planes with fewer input points are dropped.
+    plane_max_relief_ratio : float
+        Planes whose noise-corrected off-plane relief exceeds this share of their in-plane
+        extent are not planar (broken rock, rubble, fill): their points stay unassigned
+        (-1); :func:`jointmap.segment.planes.relief_ratio`, the noise measured per plane
+        in in-plane cells of the working voxel edge, at most the cloud's noise (their
+        point-weighted median, :func:`jointmap.segment.planes.cloud_noise_m`). Touching
+        exposures of one wavy surface (continuous, no kink) whose union passes this test
+        are merged. 0 disables both.
     ground_max_dip_deg, ground_band_m : float
         The scanned ground (bench, toe platform): planes dipping at most
         ``ground_max_dip_deg`` whose centroid lies within ``ground_band_m`` of the cloud's
@@ -252,6 +264,7 @@ class SegmentConfig:
     merge_angle_deg: float = 8.0
     merge_distance_m: float | None = None
     min_plane_points: int = 200
+    plane_max_relief_ratio: float = 0.015
     ground_max_dip_deg: float = 5.0
     ground_band_m: float = 0.5
     min_points: int = 500
@@ -303,6 +316,11 @@ class SegmentConfig:
             v = getattr(self, name)
             if v is not None and not (v > 0 if name == "tile_size_m" else v >= 0):
                 raise ValueError(f"SegmentConfig.{name} must be > 0 (overlap >= 0), got {v}")
+        if not self.plane_max_relief_ratio >= 0:
+            raise ValueError(
+                "SegmentConfig.plane_max_relief_ratio must be >= 0, got "
+                f"{self.plane_max_relief_ratio}"
+            )
         if self.min_plane_points < 3:
             raise ValueError(
                 f"SegmentConfig.min_plane_points must be >= 3, got {self.min_plane_points}"
@@ -436,6 +454,95 @@ class _UnionFind:
             self.p[max(ra, rb)] = min(ra, rb)
 
 
+class _WavyContinuation:
+    """Merge test for touching exposures of one wavy joint (working points).
+
+    Accepts a pair whose contact is continuous (median offset along the pair's mean
+    normal across the contact edges at most ``offset``, the exposure-graph tolerance: no
+    step between parallel joints), smooth (no kink where two joints meet, :meth:`_sharp`)
+    and whose union of the current merge groups stays planar: noise-corrected relief /
+    extent (as :func:`jointmap.segment.planes.relief_ratio`, working-set noise
+    ``sigma_w``) at most ``max_ratio`` (a curved sheet fails it).
+    """
+
+    def __init__(self, w, wl, n_pl, geo, r_conn, sigma_w, *, max_ratio):
+        self.w, self.near_m = w, 4.0 * r_conn
+        self.sigma_w, self.max_ratio = sigma_w, max_ratio
+        # contact edges (i, j): neighbours within r_conn with different labels, in chunks
+        parts = []
+        for c in range(0, len(w), 200_000):
+            nb = geo.knn_idx[c : c + 200_000, 1:]
+            la = wl[c : c + 200_000, None]
+            lb = wl[nb]
+            ok = (
+                (la >= 0) & (lb >= 0) & (la != lb) & (geo.knn_dist_m[c : c + 200_000, 1:] <= r_conn)
+            )
+            r, k = np.nonzero(ok)
+            parts.append((r + c, nb[r, k]))
+        ei = np.concatenate([q[0] for q in parts])
+        ej = np.concatenate([q[1] for q in parts])
+        la, lb = wl[ei], wl[ej]
+        key = np.minimum(la, lb) * n_pl + np.maximum(la, lb)
+        o = np.argsort(key, kind="stable")
+        self.key, self.ei, self.ej, self.n_pl = key[o], ei[o], ej[o], n_pl
+        o = np.argsort(wl, kind="stable")
+        ls = wl[o]
+        self.order = o
+        self.starts = np.searchsorted(ls, np.arange(n_pl))
+        self.ends = np.searchsorted(ls, np.arange(n_pl), side="right")
+        self.groups: dict[int, list[int]] = {}
+
+    def _sharp(self, idx, a, b, na, nb, nm) -> bool:
+        """Kink test: least-squares planes of each side's points within ``4 r_conn`` of the
+        contact keep more than half the two planes' angle (beyond twice their standard
+        errors), as where two joints meet; a wavy surface bends smoothly, so both sides are
+        tangent to one surface at the contact."""
+        tree = cKDTree(self.w[np.unique(idx)])
+        fits, se2 = [], 0.0
+        for lb in (a, b):
+            pts = self.order[self.starts[lb] : self.ends[lb]]
+            d, _ = tree.query(self.w[pts], distance_upper_bound=self.near_m)
+            q = self.w[pts[np.isfinite(d)]]
+            if len(q) < 10:
+                return False
+            ev, vec = np.linalg.eigh(np.cov(q.T, bias=True))
+            if not ev[1] > 0:
+                return False
+            fits.append(vec[:, 0])
+            se2 += self.sigma_w**2 / (ev[1] * len(q))
+        loc = np.arccos(min(abs(float(fits[0] @ fits[1])), 1.0))
+        glob = np.arccos(min(abs(float(na @ nb)), 1.0))
+        return bool(loc > 0.5 * glob + 2.0 * np.sqrt(se2))
+
+    def join(self, ra: int, rb: int) -> None:
+        """Record the union of merge groups ``ra`` and ``rb`` (roots; the new root is the
+        smaller, as in :class:`_UnionFind`)."""
+        if ra != rb:
+            self.groups[min(ra, rb)] = self.groups.pop(ra, [ra]) + self.groups.pop(rb, [rb])
+
+    def _members(self, root):
+        labs = self.groups.get(root, [root])
+        idx = np.concatenate([self.order[self.starts[i] : self.ends[i]] for i in labs])
+        return idx[:: max(1, len(idx) // 20000)]
+
+    def accept(self, a, b, na, nb, offset, uf) -> bool:
+        k = a * self.n_pl + b
+        s, e = np.searchsorted(self.key, k), np.searchsorted(self.key, k, side="right")
+        if e - s < 3:
+            return False
+        nm = na + (nb if na @ nb >= 0 else -nb)
+        nm = nm / np.linalg.norm(nm)
+        step = np.abs((self.w[self.ej[s:e]] - self.w[self.ei[s:e]]) @ nm)
+        if np.median(step) > offset:
+            return False
+        if self._sharp(np.concatenate([self.ei[s:e], self.ej[s:e]]), a, b, na, nb, nm):
+            return False
+        q = self.w[np.concatenate([self._members(uf.find(a)), self._members(uf.find(b))])]
+        ev = np.linalg.eigvalsh(np.cov(q.T, bias=True))
+        relief = np.sqrt(max(ev[0] - self.sigma_w**2, 0.0))
+        return bool(ev[2] > 0 and relief / (2.0 * np.sqrt(ev[2])) <= self.max_ratio)
+
+
 def _extract_plane(w, normals, rest, *, thr, band_max, cos_agree, cfg, rng):
     """Dominant plane of the working points ``rest``: MSAC, then least squares on points
     within a band that adapts to the plane's own scatter (waviness, noise).
@@ -536,7 +643,9 @@ def plane_level_sets(
     joint_weights: np.ndarray | None = None,
 ) -> np.ndarray:
     """Sets of planes: density peaks of the plane poles (weights ``cfg.plane_pole_weight``,
-    times ``joint_weights`` where given: :func:`joint_pole_weights`).
+    times ``joint_weights`` where given: :func:`joint_pole_weights`); each plane joins the
+    nearest set within ``plane_assign_max_deg``, the means refined to the weighted axial
+    means of their members (:func:`jointmap.segment.sets.refine_sets`).
 
     Returns
     -------
@@ -568,9 +677,10 @@ def plane_level_sets(
         min_set_count=cfg.plane_min_set_planes,
     )
     if len(model.means):
-        out[ok] = assign_sets(
-            normals[ok], model.means, assign_max_deg=cfg.plane_assign_max_deg
-        ).astype(np.int64)
+        lab, _means = refine_sets(
+            normals[ok], model.means, assign_max_deg=cfg.plane_assign_max_deg, weights=wts
+        )
+        out[ok] = lab.astype(np.int64)
     return out
 
 
@@ -843,26 +953,42 @@ def segment_cloud(
     pairs = adjacent_pairs(wl, geo.knn_idx, geo.knn_dist_m, radius_m=r_conn)
     uf = _UnionFind(n_pl)
     cos_m = np.cos(np.radians(cfg.merge_angle_deg))
-    n_merged = 0
+    n_merged = n_wavy = 0
+    wavy = (
+        _WavyContinuation(w, wl, n_pl, geo, r_conn, sigma_w, max_ratio=cfg.plane_max_relief_ratio)
+        if cfg.plane_max_relief_ratio > 0 and len(pairs)
+        else None
+    )
     for a, b in pairs:
         if not (np.isfinite(pn[a, 0]) and np.isfinite(pn[b, 0])):
             continue
         if abs(pn[a] @ pn[b]) < cos_m:
             continue
         tol = max(pband[a], pband[b])
-        if abs(pn[a] @ cen[b] + pd_[a]) > 2 * tol and abs(pn[b] @ cen[a] + pd_[b]) > 2 * tol:
-            continue
-        ia, ib = np.flatnonzero(wl == a), np.flatnonzero(wl == b)
-        ia = ia[:: max(1, len(ia) // 5000)]
-        ib = ib[:: max(1, len(ib) // 5000)]
-        f = fit_plane_lsq(w[np.concatenate([ia, ib])])
-        if f is None:
-            continue
-        ra = np.abs(w[ia] @ f.normal + f.d)
-        rb = np.abs(w[ib] @ f.normal + f.d)
-        if np.mean(ra <= tol) > 0.9 and np.mean(rb <= tol) > 0.9:
+        near = not (
+            abs(pn[a] @ cen[b] + pd_[a]) > 2 * tol and abs(pn[b] @ cen[a] + pd_[b]) > 2 * tol
+        )
+        ok = False
+        if near:
+            ia, ib = np.flatnonzero(wl == a), np.flatnonzero(wl == b)
+            ia = ia[:: max(1, len(ia) // 5000)]
+            ib = ib[:: max(1, len(ib) // 5000)]
+            f = fit_plane_lsq(w[np.concatenate([ia, ib])])
+            if f is not None:
+                ra = np.abs(w[ia] @ f.normal + f.d)
+                rb = np.abs(w[ib] @ f.normal + f.d)
+                ok = bool(np.mean(ra <= tol) > 0.9 and np.mean(rb <= tol) > 0.9)
+        if not ok and wavy is not None and uf.find(int(a)) != uf.find(int(b)):
+            # a wavy joint's touching pieces: continuous across the contact, and the
+            # union is still planar for its extent (relief ratio)
+            ok = wavy.accept(int(a), int(b), pn[a], pn[b], offset, uf)
+            n_wavy += int(ok)
+        if ok:
+            if wavy is not None:
+                wavy.join(uf.find(int(a)), uf.find(int(b)))
             uf.union(int(a), int(b))
             n_merged += 1
+    flags["n_merged_wavy"] = n_wavy
     root = np.array([uf.find(i) for i in range(n_pl)])
     _, remap = np.unique(root, return_inverse=True)
     remap = remap.ravel()
@@ -904,6 +1030,24 @@ def segment_cloud(
     # ---- drop fragments and the scanned ground, renumber -------------------------------
     cntp = np.bincount(lab[lab >= 0], minlength=n_pl)
     keep = (cntp >= cfg.min_plane_points) & np.isfinite(pn2[:, 0])
+    if cfg.plane_max_relief_ratio > 0:
+        # non-planar patches (broken rock, rubble): relief too large for their extent. The
+        # cloud's noise is the point-weighted median of the planes' in-cell scatter (rough
+        # rock also scatters inside a cell; that part is relief, not noise).
+        noise = relief_ratio(p, lab, n_pl, cell_m=s_w)[2]
+        sig_n = cloud_noise_m(np.where(keep, noise, np.nan), cntp)
+        ratio = relief_ratio(p, lab, n_pl, cell_m=s_w, max_noise_m=sig_n)[0]
+        nonplanar = keep & (ratio > cfg.plane_max_relief_ratio)
+        flags["noise_m"] = sig_n
+        flags["n_nonplanar_planes"] = int(nonplanar.sum())
+        flags["n_nonplanar_points"] = int(cntp[nonplanar].sum())
+        keep &= ~nonplanar
+        logger.info(
+            "%d non-planar patches (relief / extent > %.3f, %d points) left unassigned",
+            int(nonplanar.sum()),
+            cfg.plane_max_relief_ratio,
+            int(cntp[nonplanar].sum()),
+        )
     z_low, z_high = np.percentile(p[:: max(1, len(p) // 1_000_000), 2], [1.0, 99.0])
     if cfg.ground_max_dip_deg > 0 and z_high - z_low >= 10.0 * cfg.ground_band_m:
         ground = (

@@ -23,6 +23,8 @@ __all__ = [
     "grow_labels",
     "adjacent_pairs",
     "moments_fit",
+    "relief_ratio",
+    "cloud_noise_m",
 ]
 
 logger = logging.getLogger(__name__)
@@ -311,6 +313,128 @@ def adjacent_pairs(
     return np.unique(p, axis=0)
 
 
+def _group_cov(
+    xyz_m: np.ndarray, label: np.ndarray, n_labels: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Point count, centroid and covariance (population) of each labelled group (-1 ignored)."""
+    sel = label >= 0
+    lab = label[sel]
+    p = xyz_m[sel]
+    cnt = np.bincount(lab, minlength=n_labels).astype(np.float64)
+    safe = np.maximum(cnt, 1)
+    cen = np.stack([np.bincount(lab, p[:, a], n_labels) / safe for a in range(3)], axis=1)
+    q = p - cen[lab]
+    cov = np.empty((n_labels, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            v = np.bincount(lab, q[:, a] * q[:, b], n_labels) / safe
+            cov[:, a, b] = v
+            cov[:, b, a] = v
+    return cnt, cen, cov
+
+
+def group_median(values: np.ndarray, label: np.ndarray, n_labels: int) -> np.ndarray:
+    """Median of ``values`` per label 0 .. n_labels - 1 (-1 ignored; NaN for empty labels)."""
+    sel = label >= 0
+    lab, v = label[sel], values[sel]
+    order = np.lexsort((v, lab))
+    vs = v[order]
+    cnt = np.bincount(lab, minlength=n_labels)
+    start = np.cumsum(cnt) - cnt
+    out = np.full(n_labels, np.nan)
+    ok = cnt > 0
+    lo = start[ok] + (cnt[ok] - 1) // 2
+    hi = start[ok] + cnt[ok] // 2
+    out[ok] = 0.5 * (vs[lo] + vs[hi])
+    return out
+
+
+def relief_ratio(
+    xyz_m: np.ndarray,
+    label: np.ndarray,
+    n_labels: int,
+    *,
+    cell_m: float,
+    max_noise_m: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Planarity of labelled point groups: noise-corrected off-plane relief / extent.
+
+    relief = sqrt(max(rms^2 - sigma_n^2, 0)), with rms the RMS residual of the group's
+    least-squares plane and sigma_n its measurement noise: 1.4826 x the median absolute
+    deviation of each point's residual from the mean residual of its in-plane cell (square
+    cells of ``cell_m`` on the plane), times sqrt(m / (m - 1)) for the cell's m points (a
+    cell of a few point spacings holds noise and sub-cell roughness, no waviness; cells of
+    one point are skipped; relief steep enough to vary inside a cell partly counts as
+    noise, a conservative bias). extent = 2 x the standard deviation along the major
+    in-plane axis (a uniform strip of length L: L / sqrt(3)). A joint with waves of
+    amplitude a seen over several wavelengths has ratio ~1.22 a / L; the waviness of a
+    discontinuity (ISRM 1978) is small against its extent, broken non-joint rock is not.
+
+    Parameters
+    ----------
+    xyz_m : (N, 3) ndarray
+    label : (N,) int ndarray
+        Group per point, -1 ignored.
+    n_labels : int
+    cell_m : float
+        In-plane cell edge of the noise estimate (a few point spacings), metres.
+    max_noise_m : float, optional
+        Upper bound of sigma_n, e.g. the cloud's noise (:func:`cloud_noise_m`): the cell
+        scatter of broken rock also holds its small-scale relief, which is non-planarity,
+        not noise.
+
+    Returns
+    -------
+    ratio, relief_m, noise_m, extent_m : (P,) ndarrays
+        NaN for groups with fewer than 3 points (ratio also where the extent is 0).
+    """
+    if not cell_m > 0:
+        raise ValueError(f"cell_m must be > 0, got {cell_m}")
+    label = np.asarray(label, np.int64)
+    cnt, cen, cov = _group_cov(xyz_m, label, n_labels)
+    w, vec = np.linalg.eigh(cov)
+    idx = np.flatnonzero(label >= 0)
+    lab = label[idx]
+    q = xyz_m[idx] - cen[lab]
+    res = np.einsum("ij,ij->i", q, vec[lab, :, 0])
+    iu = np.floor(np.einsum("ij,ij->i", q, vec[lab, :, 2]) / cell_m).astype(np.int64)
+    iv = np.floor(np.einsum("ij,ij->i", q, vec[lab, :, 1]) / cell_m).astype(np.int64)
+    if len(idx):
+        iu -= iu.min()
+        iv -= iv.min()
+    nu, nv = (int(iu.max()) + 1, int(iv.max()) + 1) if len(idx) else (1, 1)
+    _, cell, m = np.unique((lab * nu + iu) * nv + iv, return_inverse=True, return_counts=True)
+    cell = cell.ravel()
+    mean = np.bincount(cell, res) / m
+    mc = m[cell].astype(np.float64)
+    ok = mc >= 2
+    off = np.abs(res - mean[cell])[ok] * np.sqrt(mc[ok] / (mc[ok] - 1.0))
+    noise = np.nan_to_num(1.4826 * group_median(off, lab[ok], n_labels), nan=0.0)
+    if max_noise_m is not None:
+        noise = np.minimum(noise, max_noise_m)
+    rms2 = np.clip(w[:, 0], 0.0, None)
+    relief = np.sqrt(np.clip(rms2 - noise**2, 0.0, None))
+    extent = 2.0 * np.sqrt(np.clip(w[:, 2], 0.0, None))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(extent > 0, relief / extent, np.nan)
+    bad = cnt < 3
+    for a in (ratio, relief, extent, noise):
+        a[bad] = np.nan
+    return ratio, relief, noise, extent
+
+
+def cloud_noise_m(noise_m: np.ndarray, counts: np.ndarray) -> float:
+    """The cloud's noise: point-weighted median of per-plane noise estimates
+    (:func:`relief_ratio`), robust to the few rough non-planar patches among the planes."""
+    ok = np.isfinite(noise_m) & (np.asarray(counts) > 0)
+    if not ok.any():
+        return float("nan")
+    v, wt = np.asarray(noise_m, float)[ok], np.asarray(counts, float)[ok]
+    o = np.argsort(v)
+    c = np.cumsum(wt[o])
+    return float(v[o][np.searchsorted(c, 0.5 * c[-1])])
+
+
 def moments_fit(
     xyz_m: np.ndarray, label: np.ndarray, n_labels: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -333,19 +457,7 @@ def moments_fit(
         sqrt(lambda3), the RMS residual.
     count : (P,) ndarray
     """
-    sel = label >= 0
-    lab = label[sel]
-    p = xyz_m[sel]
-    cnt = np.bincount(lab, minlength=n_labels).astype(np.float64)
-    safe = np.maximum(cnt, 1)
-    cen = np.stack([np.bincount(lab, p[:, a], n_labels) / safe for a in range(3)], axis=1)
-    q = p - cen[lab]
-    cov = np.empty((n_labels, 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            v = np.bincount(lab, q[:, a] * q[:, b], n_labels) / safe
-            cov[:, a, b] = v
-            cov[:, b, a] = v
+    cnt, cen, cov = _group_cov(xyz_m, label, n_labels)
     w, vec = np.linalg.eigh(cov)
     nrm = vec[:, :, 0]
     bad = (cnt < 3) | ~(w[:, 1] > 1e-12 * np.maximum(w[:, 2], 1e-300))

@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from jointmap.params.orientation import orient_upward
 
-__all__ = ["SetModel", "find_sets", "assign_sets"]
+__all__ = ["SetModel", "find_sets", "assign_sets", "refine_sets"]
 
 logger = logging.getLogger(__name__)
 
@@ -210,7 +210,8 @@ def find_sets(
     count = np.bincount(lab[lab >= 0], weights=wt[lab >= 0], minlength=len(means))
     if weights is not None:
         count = count * (float(np.asarray(weights, float)[fin].sum()) / m)
-    keep = (share >= min_set_share) & (count >= min_set_count)
+    # tolerance: joint weights (1 / planes per joint) do not sum exactly to integers
+    keep = (share >= min_set_share - 1e-9) & (count >= min_set_count - 1e-9)
     means, share, pk = means[keep], share[keep], pk[keep]
     order = np.argsort(-share)[:max_sets]
     means, share, pk = means[order], share[order], pk[order]
@@ -255,3 +256,58 @@ def assign_sets(normals: np.ndarray, means: np.ndarray, *, assign_max_deg: float
     fin = np.isfinite(n).all(axis=1)
     out[fin] = _nearest(n[fin], np.asarray(means, float), np.cos(np.radians(assign_max_deg)))
     return out
+
+
+def refine_sets(
+    normals: np.ndarray,
+    means: np.ndarray,
+    *,
+    assign_max_deg: float,
+    weights: np.ndarray | None = None,
+    max_iter: int = 10,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Assign normals to sets, moving each set mean to the weighted axial mean of its
+    members and reassigning until the labels settle (spherical k-means started from the
+    density modes, Dhillon & Modha 2001).
+
+    A density mode sits where the poles are densest, which for a set of low Fisher K
+    (or one cut by the horizon) can lie well off the set's mean, so that members on the
+    far side fall outside ``assign_max_deg``; the set statistics are Fisher means of the
+    members, so the assignment is made consistent with them.
+
+    Parameters
+    ----------
+    normals : (M, 3) ndarray
+        Unit normals; NaN rows get -1.
+    means : (S, 3) ndarray
+        Initial set means (e.g. :attr:`SetModel.means`).
+    assign_max_deg : float
+    weights : (M,) ndarray, optional
+        Weight of each normal in the means.
+    max_iter : int
+
+    Returns
+    -------
+    labels : (M,) int16 ndarray
+        Set per normal, -1 none.
+    means : (S, 3) ndarray
+        Refined unit means, upward (a set left without members keeps its mean).
+    """
+    n = np.asarray(normals, dtype=np.float64)
+    means = np.array(means, dtype=np.float64, copy=True).reshape(-1, 3)
+    lab = assign_sets(n, means, assign_max_deg=assign_max_deg)
+    if len(means) == 0 or len(n) == 0:
+        return lab, means
+    wt = np.ones(len(n)) if weights is None else np.asarray(weights, dtype=np.float64)
+    for _ in range(max_iter):
+        for k in range(len(means)):
+            sel = lab == k
+            if not sel.any():
+                continue
+            new = _axial_mean(n[sel] * np.sqrt(wt[sel])[:, None])
+            means[k] = orient_upward(new if new @ means[k] >= 0 else -new)[0]
+        new_lab = assign_sets(n, means, assign_max_deg=assign_max_deg)
+        if np.array_equal(new_lab, lab):
+            break
+        lab = new_lab
+    return lab, means
