@@ -28,9 +28,9 @@ def test_weights_match_sidecar():
 
 
 @pytest.mark.xfail(
-    reason="the shipped weights were trained on photographs of the generator before one "
-    "plane per joint (commit 261bb1f); large-facet recall fell to 0.42 until they are "
-    "retrained on the current generator (issue 7)",
+    reason="large-facet recall at score 0.2 is 0.44 for the weights retrained on the current "
+    "generator (0.42 before; 0.64 on the generator before one plane per joint): more training "
+    "or a better detector is needed (issue 7)",
     strict=True,
 )
 def test_finds_large_facets_in_an_unseen_site(tmp_path):
