@@ -2,8 +2,9 @@
 photographs, on synthetic sites up to the paper's 12.8 M points.
 
 For each site (``--sites scenario:n_points``; the default is the partly covered
-``limestone_covered`` at 12.8 M points, where vegetation and a talus apron hide much of the
-face as on real slopes, plus the four scenarios at 300 k points for comparison):
+``limestone_covered`` at 12.8 M points, where a contiguous soil and grass mantle (the
+scenario's ``cover`` block, 55 % of the face), a few vegetation tufts and a talus apron hide
+much of the face as on real slopes, plus the four scenarios at 300 k points for comparison):
 
 1. the site and 12 UAV photographs (1024 x 768, consumer GNSS, YOLO truth labels from the
    renderer) are generated once and cached under ``benchmarks/.cache/guided/`` (git-ignored;

@@ -92,3 +92,84 @@ def test_box_without_points_is_dropped_with_warning():
     res = rois_from_boxes(ground, {"a.jpg": _camera([0, 0, 20])}, det, spacing_m=0.05)
     assert res.rois.empty and res.members.empty
     assert any("dropped" in w for w in res.warnings)
+
+
+def _tilted(centre, tilt_deg, k1=0.0):
+    """A camera at ``centre`` looking down, tilted about the x axis by ``tilt_deg``."""
+    a = np.radians(tilt_deg)
+    rx = np.array([[1.0, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    cam = _camera(centre, rotation=rx @ DOWN)
+    return Camera(**{**cam.__dict__, "k1": k1})
+
+
+def _scene(rng):
+    """Ground, a raised block, a wall and a few far outliers (UTM-sized coordinates)."""
+    ground = _grid(-12, 12, -12, 12, 0.0, 0.08)
+    block = _grid(-2, 1, 1, 4, 1.5, 0.05)
+    wall = _grid(-6, 6, 0, 3, 0.0, 0.06)[:, [0, 2, 1]]  # x, z -> a wall in the x-z plane
+    wall = wall - wall.mean(axis=0) + UTM + [0.0, 6.0, 1.5]
+    far = UTM + rng.uniform(-200, 200, (20, 3))
+    return np.vstack([ground, block, wall, far])
+
+
+def _boxes(rng, names, n=12):
+    x1 = rng.uniform(0, 900, n * len(names))
+    y1 = rng.uniform(0, 900, n * len(names))
+    wh = rng.uniform(30, 300, (n * len(names), 2))
+    return pd.DataFrame(
+        {"image": np.repeat(names, n), "x1": x1, "y1": y1, "x2": x1 + wh[:, 0],
+         "y2": y1 + wh[:, 1], "score": 1.0, "class": 0}
+    )  # fmt: skip
+
+
+def test_frustum_cull_gives_the_same_rois():
+    """Culled and full projection give the same ROIs and members (oblique cameras, barrel and
+    pincushion distortion, outliers far outside the blocks of the bulk)."""
+    from jointmap.roi.project import BlockGrid
+
+    rng = np.random.default_rng(5)
+    xyz = _scene(rng)
+    cams = {
+        "a.jpg": _camera([0, 0, 20]),
+        "b.jpg": _tilted([3, -6, 12], 25.0),
+        "c.jpg": _tilted([-5, -8, 8], 40.0, k1=-0.08),
+        "d.jpg": _tilted([6, 2, 10], -15.0, k1=0.05),
+    }
+    det = _boxes(rng, sorted(cams))
+    a = rois_from_boxes(xyz, cams, det, spacing_m=0.08, cull=True)
+    b = rois_from_boxes(xyz, cams, det, spacing_m=0.08, cull=False)
+    assert len(a.rois) >= 10
+    pd.testing.assert_frame_equal(a.rois, b.rois)
+    pd.testing.assert_frame_equal(a.members, b.members)
+    assert a.warnings == b.warnings
+    # the cull does drop points (or the test would not test it)
+    grid = BlockGrid(xyz)
+    assert min(len(grid.candidates(c)) for c in cams.values()) < 0.6 * len(xyz)
+
+
+def test_block_grid_keeps_every_point_in_view():
+    from jointmap.roi.project import BlockGrid
+
+    rng = np.random.default_rng(6)
+    xyz = _scene(rng)
+    grid = BlockGrid(xyz)
+    for _ in range(20):
+        cam = _tilted(rng.uniform(-10, 10, 3) + [0, 0, 12], rng.uniform(-50, 50),
+                      k1=rng.choice([0.0, -0.1, 0.1]))  # fmt: skip
+        uv, depth = project_points(cam, xyz)
+        inside = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width)
+        inside &= (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        kept = np.zeros(len(xyz), bool)
+        kept[grid.candidates(cam)] = True
+        assert not (inside & ~kept).any()
+
+
+def test_barrel_distortion_does_not_fold_far_points_into_view():
+    """k1 < 0: r (1 + k1 r^2) turns back beyond r^2 = 1 / (3 |k1|); a point far off axis
+    (here r = 4.5, which the polynomial maps to r = 0.06) is not in the image."""
+    cam = Camera(**{**_camera([0, 0, 20]).__dict__, "k1": -0.05})
+    pts = UTM + np.array([[0.0, 0.0, 0.0], [4.5 * 20.0, 0.0, 0.0], [0.5 * 20.0, 0.0, 0.0]])
+    uv, depth = project_points(cam, pts)
+    assert np.isfinite(uv[0]).all() and np.isfinite(uv[2]).all()
+    assert uv[2, 0] == pytest.approx(500 + 1000 * 0.5 * (1 - 0.05 * 0.25))
+    assert np.isnan(uv[1]).all() and depth[1] > 0

@@ -311,3 +311,132 @@ def test_granite_seed3_open_joint_that_fills_its_trace_builds():
 
     model = SlopeModel.build(SCENARIOS["granite_steep"], 3)
     assert model is not None
+
+
+# ----------------------------------------------------------------------------- cover block
+COVER_SHARE_TOL = 0.1  # point share vs area share: scan density varies (0.49 seen for 0.55)
+
+
+@pytest.fixture(scope="module")
+def covered_models():
+    """limestone_covered (cover share 0.55) and the same scenario without its mantle."""
+    from dataclasses import replace
+
+    from jointmap.synth import SlopeModel
+
+    sc = SCENARIOS["limestone_covered"]
+    assert sc.cover is not None and sc.cover.share > 0.3
+    return SlopeModel.build(sc, 3, res=RES), SlopeModel.build(replace(sc, cover=None), 3, res=RES)
+
+
+def test_cover_share_of_face_area_and_scan(covered_models, site):
+    """The mantle hides the configured share of the face: measured on a random sample of
+    face positions (mantle top above the exact rock surface) and on the scanned points."""
+    cov, _bare = covered_models
+    sc = cov.scenario
+    rng = np.random.default_rng(0)
+    u = rng.uniform(-sc.width_m / 2, sc.width_m / 2, 40000)
+    v = rng.uniform(0.0, cov.v_top, 40000)
+    w_rock, _p = cov.surface_height(u, v)
+    ok = np.isfinite(w_rock)
+    buried = np.nan_to_num(cov.cover_height(u, v), nan=-np.inf) > w_rock
+    assert abs(buried[ok].mean() - sc.cover.share) < 0.03
+    # the scanned cloud: cover points among the face's points (ground and talus excluded)
+    _info, _las, pts, _fac, _sets = site("limestone_covered", SEEDS[0])
+    kind = pts["kind"].astype(str).to_numpy()
+    face = np.isin(kind, ["facet", "facet_sliver", "slope_face_other", "vegetation", "cover"])
+    assert abs((kind[face] == "cover").mean() - sc.cover.share) < COVER_SHARE_TOL
+    assert (pts["facet_id"].to_numpy()[kind == "cover"] == -1).all()
+
+
+def test_cover_leaves_the_rock_unchanged(covered_models):
+    """The mantle has its own random stream: casting the covered model without its mantle
+    gives the bare scenario's hits exactly; with it, the rays that end on the mantle hit it
+    in front of the rock."""
+    cov, bare = covered_models
+    rng = np.random.default_rng(1)
+    tgt = cov.face_to_world(
+        np.stack(
+            [rng.uniform(-15, 15, 5000), rng.uniform(1, cov.v_top - 1, 5000), np.zeros(5000)], 1
+        )
+    )
+    eye = cov.face_to_world(np.array([0.0, cov.v_top / 2, 30.0]))
+    h_bare = bare.cast(eye[None, :], tgt - eye)
+    h_rock = cov.cast(eye[None, :], tgt - eye, cover=False)
+    for a, b in ((h_bare.t, h_rock.t), (h_bare.facet_id, h_rock.facet_id)):
+        assert np.array_equal(a, b)
+    h = cov.cast(eye[None, :], tgt - eye)
+    on = h.kind == 9
+    assert 0.3 < on.mean() < 0.8
+    assert (h.t[on] <= h_rock.t[on] + 1e-9).all() and (h.facet_id[on] == -1).all()
+    assert np.array_equal(h.t[~on], h_rock.t[~on])
+
+
+def test_no_label_box_on_a_facet_hidden_under_cover(covered_models):
+    """A facet that the bare scene shows but the mantle hides entirely gets no box."""
+    from jointmap.synth.cameras import CameraPose, Intrinsics
+    from jointmap.synth.labels import facet_boxes
+    from jointmap.synth.render import cast_view
+
+    cov, bare = covered_models
+    intr = Intrinsics.from_hfov(480, 360, 70.0)
+    eye = cov.face_to_world(np.array([0.0, cov.v_top / 2, 22.0]))
+    look = cov.face_to_world(np.array([0.0, cov.v_top / 2, 0.0])) - eye
+    z = look / np.linalg.norm(look)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])  # rows: camera x (right), y (down), z (forward)
+    pose = CameraPose(name="cover_view", R=R, t=-R @ eye, strip=0)
+    g_bare = cast_view(bare, pose, intr)
+    g_cov = cast_view(cov, pose, intr)
+    boxes = {b["facet_id"] for b in facet_boxes(g_cov.facet, min_area_px=1)}
+    seen_bare = set(np.unique(g_bare.facet[g_bare.facet >= 0]).tolist())
+    hidden = seen_bare - set(np.unique(g_cov.facet[g_cov.facet >= 0]).tolist())
+    assert len(hidden) >= 5  # the mantle hides many facets in this view
+    assert not hidden & boxes
+    # and every box lies on a facet pixel (not on the mantle)
+    assert (g_cov.kind == 9).mean() > 0.2
+    assert boxes and boxes <= seen_bare
+
+
+@pytest.mark.parametrize(
+    ("cover", "message"),
+    [
+        ({"share": 1.5, "patch_size_m": 3.0}, "cover.share"),
+        ({"share": 0.5, "patch_size_m": 0.0}, "cover.patch_size_m"),
+        ({"share": 0.5, "patch_size_m": 3.0, "depth_m": 1.0}, "cover.depth_m"),
+        ({"patch_size_m": 3.0}, "missing key cover.share"),
+        ("half", "cover must be a mapping"),
+    ],
+)
+def test_cover_block_validation(cover, message):
+    import yaml
+
+    from jointmap.synth.scenarios import SCENARIO_DIR, parse_scenario
+
+    data = yaml.safe_load((SCENARIO_DIR / "limestone_blocky.yaml").read_text())
+    assert parse_scenario(data, "x.yaml").cover is None
+    data["cover"] = cover
+    with pytest.raises(ConfigError, match=message):
+        parse_scenario(data, "x.yaml")
+
+
+def test_facet_boxes_one_per_window_in_the_mantle():
+    """A facet seen through two windows of the mantle gets two boxes; without regions, or
+    with the mantle absent, one box spans both."""
+    from jointmap.synth._kernels import KIND_COVER, KIND_JOINT
+    from jointmap.synth.labels import facet_boxes, mantle_windows
+
+    fac = np.full((40, 60), -1, np.int32)
+    kind = np.full((40, 60), KIND_JOINT, np.int8)
+    fac[5:15, 5:20] = 3  # window 1
+    fac[25:35, 40:55] = 3  # window 2
+    fac[25:35, 5:15] = 7
+    kind[:, 25:35] = KIND_COVER  # a mantle strip between the windows
+    one = facet_boxes(fac, 20)
+    assert [(b["facet_id"], b["x0"], b["x1"]) for b in one] == [(3, 5, 55), (7, 5, 15)]
+    split = facet_boxes(fac, 20, mantle_windows(kind, KIND_COVER))
+    got = sorted((b["facet_id"], b["x0"], b["y0"], b["x1"], b["y1"], b["area_px"]) for b in split)
+    assert got == [(3, 5, 5, 20, 15, 150), (3, 40, 25, 55, 35, 150), (7, 5, 25, 15, 35, 100)]
+    no_mantle = facet_boxes(fac, 20, mantle_windows(np.full_like(kind, KIND_JOINT), KIND_COVER))
+    assert sorted(b["x1"] for b in no_mantle) == [15, 55]

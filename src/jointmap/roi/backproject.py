@@ -17,11 +17,14 @@ import pandas as pd
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
-from jointmap.roi.project import Camera, project_points, visible_mask
+from jointmap.roi.project import BlockGrid, Camera, project_points, visible_mask
 
 logger = logging.getLogger(__name__)
 
 __all__ = ["RoiResult", "rois_from_boxes"]
+
+#: Visible points are binned on tiles of this many pixels to find each box's points.
+TILE_PX = 32
 
 ROI_COLUMNS = {
     "roi_id": "int32",
@@ -54,6 +57,38 @@ def _empty() -> RoiResult:
     return RoiResult(rois, members, [])
 
 
+class _TileIndex:
+    """Points (u, v) in the image binned on ``TILE_PX`` tiles, row-major: the points of a
+    run of tiles along one tile row are one contiguous slice of :attr:`order`."""
+
+    def __init__(self, u: np.ndarray, v: np.ndarray, width: int, height: int):
+        self.ntx = int(np.ceil(width / TILE_PX)) + 1
+        self.nty = int(np.ceil(height / TILE_PX)) + 1
+        tx = np.clip((u // TILE_PX).astype(np.int64), 0, self.ntx - 1)
+        ty = np.clip((v // TILE_PX).astype(np.int64), 0, self.nty - 1)
+        key = ty * self.ntx + tx
+        self.order = np.argsort(key, kind="stable")
+        self.start = np.searchsorted(key[self.order], np.arange(self.ntx * self.nty + 1))
+
+    def query(self, x1: float, x2: float, y1: float, y2: float) -> np.ndarray:
+        """Ascending indices of the points on tiles overlapping ``[x1, x2) x [y1, y2)``."""
+        tx0, tx1 = (int(np.clip(np.floor(a / TILE_PX), 0, self.ntx - 1)) for a in (x1, x2))
+        ty0, ty1 = (int(np.clip(np.floor(a / TILE_PX), 0, self.nty - 1)) for a in (y1, y2))
+        parts = [
+            self.order[self.start[ty * self.ntx + tx0] : self.start[ty * self.ntx + tx1 + 1]]
+            for ty in range(ty0, ty1 + 1)
+        ]
+        return np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+
+
+def _union_sorted(parts: list[np.ndarray]) -> np.ndarray:
+    """Sorted union of ascending, duplicate-free index arrays."""
+    if len(parts) == 1:
+        return parts[0]
+    a = np.sort(np.concatenate(parts))
+    return a[np.r_[True, a[1:] != a[:-1]]]
+
+
 def rois_from_boxes(
     xyz: np.ndarray,
     cameras: Mapping[str, Camera],
@@ -64,6 +99,7 @@ def rois_from_boxes(
     min_points: int = 50,
     merge_overlap: float = 0.5,
     point_ids: np.ndarray | None = None,
+    cull: bool = True,
 ) -> RoiResult:
     """Back-project detection boxes into the cloud and merge them into ROIs.
 
@@ -86,6 +122,9 @@ def rois_from_boxes(
         Two candidates merge when the IoU of their point sets is at least this.
     point_ids : (N,) ndarray, optional
         Ids written to ``members.point_id`` (default 0..N-1).
+    cull : bool
+        Project only the points of the cloud blocks that can fall in each camera's view
+        (:class:`~jointmap.roi.project.BlockGrid`); the ROIs are the same either way.
     """
     xyz = np.asarray(xyz, dtype=np.float64)
     if point_ids is None:
@@ -97,20 +136,27 @@ def rois_from_boxes(
         raise ValueError(f"detections lack columns {sorted(missing)}")
     cand_points: list[np.ndarray] = []
     cand_boxes: list[str] = []
+    grid = BlockGrid(xyz) if cull and len(detections) else None
     for image, boxes in detections.groupby("image", sort=True):
         cam = cameras.get(image)
         if cam is None:
             warnings.append(f"image {image}: no registered camera, {len(boxes)} boxes skipped")
             continue
-        uv, depth = project_points(cam, xyz)
-        vis = visible_mask(cam, xyz, spacing_m=spacing_m, uv=uv, depth=depth)
-        vidx = np.flatnonzero(vis)
-        u, v = uv[vidx, 0], uv[vidx, 1]
+        sub = grid.candidates(cam) if grid is not None else np.arange(len(xyz))
+        xs = xyz[sub] if grid is not None else xyz
+        uv, depth = project_points(cam, xs)
+        vis = visible_mask(cam, xs, spacing_m=spacing_m, uv=uv, depth=depth)
+        vidx = sub[vis]
+        u, v = uv[vis, 0], uv[vis, 1]
+        tiles = _TileIndex(u, v, cam.width, cam.height)
+        logger.debug("roi: %s: %d of %d points projected, %d visible", image, len(sub),
+                     len(xyz), len(vidx))  # fmt: skip
         for row in boxes.itertuples(index=False):
             w, h = row.x2 - row.x1, row.y2 - row.y1
             x1, x2 = row.x1 - margin_frac * w, row.x2 + margin_frac * w
             y1, y2 = row.y1 - margin_frac * h, row.y2 + margin_frac * h
-            sel = vidx[(u >= x1) & (u < x2) & (v >= y1) & (v < y2)]
+            near = tiles.query(x1, x2, y1, y2)
+            sel = vidx[near[(u[near] >= x1) & (u[near] < x2) & (v[near] >= y1) & (v[near] < y2)]]
             label = f"{image}:{row.x1:.0f},{row.y1:.0f},{row.x2:.0f},{row.y2:.0f}"
             if len(sel) < min_points:
                 warnings.append(f"box {label}: {len(sel)} visible points, dropped")
@@ -148,7 +194,7 @@ def rois_from_boxes(
 
     roi_rows, mem_roi, mem_pid = [], [], []
     for r in range(n_roi):
-        members = np.unique(np.concatenate([cand_points[i] for i in np.flatnonzero(comp == r)]))
+        members = _union_sorted([cand_points[i] for i in np.flatnonzero(comp == r)])
         p = xyz[members]
         lo, hi = p.min(axis=0), p.max(axis=0)
         srcs = [cand_boxes[i] for i in np.flatnonzero(comp == r)]

@@ -16,7 +16,12 @@ import numpy as np
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Camera", "quat2rotmat", "project_points", "visible_mask"]
+__all__ = ["BlockGrid", "Camera", "quat2rotmat", "project_points", "visible_mask"]
+
+#: Frustum culling: the cloud's bounding box is cut into at most this many blocks per axis;
+#: blocks are tested against the image frustum widened by ``CULL_MARGIN_PX`` pixels.
+CULL_BLOCKS_PER_AXIS = 64
+CULL_MARGIN_PX = 2.0
 
 
 def quat2rotmat(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
@@ -97,19 +102,140 @@ def project_points(camera: Camera, xyz: np.ndarray) -> tuple[np.ndarray, np.ndar
     xyz = np.asarray(xyz, dtype=np.float64)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise ValueError(f"xyz must have shape (N, 3), got {xyz.shape}")
-    c = camera.centre
-    pc = (xyz - c) @ camera.rotation.T  # R (X - C) = R X + t
-    depth = pc[:, 2]
+    pc = _camera_coords(camera, xyz)
+    depth = pc[2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        x = pc[:, 0] / depth
-        y = pc[:, 1] / depth
+        x = pc[0] / depth
+        y = pc[1] / depth
+    behind = depth <= 0
     if camera.k1 or camera.k2:
         r2 = x * x + y * y
         f = 1.0 + camera.k1 * r2 + camera.k2 * r2 * r2
         x, y = x * f, y * f
-    uv = np.column_stack([camera.fx * x + camera.cx, camera.fy * y + camera.cy])
-    uv[depth <= 0] = np.nan
+        fold = _fold_r2(camera.k1, camera.k2)
+        if fold is not None:  # beyond the fold the polynomial maps points back into view
+            behind |= r2 > fold
+    uv = np.empty((len(depth), 2))
+    uv[:, 0] = camera.fx * x + camera.cx
+    uv[:, 1] = camera.fy * y + camera.cy
+    uv[behind] = np.nan
     return uv, depth
+
+
+def _camera_coords(camera: Camera, xyz: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Camera coordinates ``R (X - C)`` (x, y, z arrays), element by element (so a point's
+    result does not depend on which other points are projected with it)."""
+    c = camera.centre
+    R = camera.rotation
+    d0, d1, d2 = xyz[:, 0] - c[0], xyz[:, 1] - c[1], xyz[:, 2] - c[2]
+    return tuple(R[i, 0] * d0 + R[i, 1] * d1 + R[i, 2] * d2 for i in range(3))
+
+
+def _fold_r2(k1: float, k2: float) -> float | None:
+    """Squared undistorted radius where ``r (1 + k1 r^2 + k2 r^4)`` stops increasing (None
+    when it increases for every r: no fold)."""
+    # d/dr = 1 + 3 k1 r^2 + 5 k2 r^4 = 0, in s = r^2
+    roots = np.roots([5.0 * k2, 3.0 * k1, 1.0]) if k2 else np.array([-1.0 / (3.0 * k1)])
+    roots = np.real(roots[np.isreal(roots)])
+    roots = roots[roots > 0]
+    return float(roots.min()) if len(roots) else None
+
+
+def _undistorted_bounds(camera: Camera, margin_px: float):
+    """(x0, x1, y0, y1): normalised undistorted bounds that contain every point projecting
+    into the image widened by ``margin_px`` (None where the distortion cannot be inverted
+    over the whole image)."""
+    m = margin_px
+    xs = (np.array([-m, camera.width + m]) - camera.cx) / camera.fx
+    ys = (np.array([-m, camera.height + m]) - camera.cy) / camera.fy
+    if not (camera.k1 or camera.k2):
+        return xs[0], xs[1], ys[0], ys[1]
+    # the image border, undistorted (radial map: direction kept, radius inverted); the
+    # preimage of the image is the region inside the border's preimage
+    t = np.linspace(0.0, 1.0, 513)
+    bx = np.concatenate([xs[0] + t * (xs[1] - xs[0]), np.full_like(t, xs[1]),
+                         xs[1] - t * (xs[1] - xs[0]), np.full_like(t, xs[0])])  # fmt: skip
+    by = np.concatenate([np.full_like(t, ys[0]), ys[0] + t * (ys[1] - ys[0]),
+                         np.full_like(t, ys[1]), ys[1] - t * (ys[1] - ys[0])])  # fmt: skip
+    rd = np.hypot(bx, by)
+    fold = _fold_r2(camera.k1, camera.k2)
+    rmax = np.sqrt(fold) if fold is not None else np.inf
+
+    def g(r):
+        return r * (1.0 + camera.k1 * r * r + camera.k2 * r**4)
+
+    if fold is not None and rd.max() >= g(rmax):
+        return None  # part of the image has no preimage before the fold
+    lo = np.zeros_like(rd)
+    hi = np.full_like(rd, min(rmax, 10.0 * max(rd.max(), 1.0)))
+    while np.isinf(rmax) and (g(hi) < rd).any():
+        hi *= 2.0
+    for _ in range(60):  # bisection on the monotone branch
+        mid = 0.5 * (lo + hi)
+        below = g(mid) < rd
+        lo = np.where(below, mid, lo)
+        hi = np.where(below, hi, mid)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(rd > 0, hi / rd, 1.0)
+    ux, uy = bx * s, by * s
+    pad_x = 0.01 * (ux.max() - ux.min())
+    pad_y = 0.01 * (uy.max() - uy.min())
+    return ux.min() - pad_x, ux.max() + pad_x, uy.min() - pad_y, uy.max() + pad_y
+
+
+class BlockGrid:
+    """The cloud cut into axis-aligned blocks, for frustum culling before projection.
+
+    A block is dropped for a camera when all eight corners of its (slightly widened) box
+    lie outside one plane of the camera's view frustum (widened by ``CULL_MARGIN_PX``):
+    the box is convex, so then none of its points can project into the image, and
+    :meth:`candidates` keeps every point that :func:`project_points` could put there.
+    """
+
+    def __init__(self, xyz: np.ndarray, blocks_per_axis: int = CULL_BLOCKS_PER_AXIS):
+        xyz = np.asarray(xyz, dtype=np.float64)
+        self.n = len(xyz)
+        if self.n == 0:
+            xyz = np.zeros((1, 3))
+        # the lattice spans the bulk of the cloud (0.1-99.9 % per axis, from a regular
+        # sample) so that a few far outliers do not make the blocks huge; the outer blocks
+        # reach out to the extreme points
+        lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+        sample = xyz[:: max(1, len(xyz) // 200_000)]
+        qlo, qhi = np.percentile(sample, [0.1, 99.9], axis=0)
+        qlo, qhi = np.maximum(qlo, lo), np.minimum(np.maximum(qhi, qlo), hi)
+        size = max(float((qhi - qlo).max()) / blocks_per_axis, 1e-6)
+        self.shape = np.maximum(np.ceil((qhi - qlo) / size).astype(np.int64), 1)
+        ijk = np.empty((len(xyz), 3), np.int64)
+        for a in range(3):
+            ijk[:, a] = np.clip(np.floor((xyz[:, a] - qlo[a]) / size), 0, self.shape[a] - 1)
+        self.key = (ijk[:, 0] * self.shape[1] + ijk[:, 1]) * self.shape[2] + ijk[:, 2]
+        occ = np.flatnonzero(np.bincount(self.key, minlength=int(np.prod(self.shape))))
+        i, rem = np.divmod(occ, self.shape[1] * self.shape[2])
+        j, k = np.divmod(rem, self.shape[2])
+        idx = np.stack([i, j, k], 1)
+        pad = 1e-6 * size + 1e-9 * float(np.abs(lo).max())  # rounding of the block index
+        b0 = np.where(idx == 0, lo, qlo + idx * size) - pad
+        b1 = np.where(idx == self.shape - 1, hi, qlo + (idx + 1) * size) + pad
+        self.occupied = occ
+        # (B, 8, 3) corners of the occupied blocks
+        corner = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], float)
+        self.corners = b0[:, None, :] + corner[None, :, :] * (b1 - b0)[:, None, :]
+
+    def candidates(self, camera: Camera, margin_px: float = CULL_MARGIN_PX) -> np.ndarray:
+        """Ascending indices of the points that may project into the camera's image."""
+        if self.n == 0:
+            return np.zeros(0, np.int64)
+        x, y, z = (a.reshape(-1, 8) for a in _camera_coords(camera, self.corners.reshape(-1, 3)))
+        keep = (z > 0).any(axis=1)
+        b = _undistorted_bounds(camera, margin_px)
+        if b is not None:
+            x0, x1, y0, y1 = b
+            for plane in (x - x0 * z, x1 * z - x, y - y0 * z, y1 * z - y):
+                keep &= (plane >= 0).any(axis=1)
+        mask = np.zeros(int(np.prod(self.shape)), bool)
+        mask[self.occupied[keep]] = True
+        return np.flatnonzero(mask[self.key])
 
 
 def visible_mask(

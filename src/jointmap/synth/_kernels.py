@@ -31,6 +31,8 @@ KIND_NONE, KIND_JOINT, KIND_BREAK, KIND_GROUND, KIND_RUBBLE, KIND_VEG, KIND_WALL
     6,
     7,
 )
+#: Soil / vegetation mantle of a scenario's ``cover`` block (8 is the scanner's outlier code).
+KIND_COVER = 9
 
 
 @njit(cache=True, inline="always")
@@ -869,6 +871,17 @@ def cast_slots(O, D, T, K, N, P, SN, SD, SA, SQ, ST, SL, SDEP, SP, PQ, PE1, PE2,
             break
 
 
+@njit(cache=True)
+def _slab_range(o, r, wlo, whi, tcur):
+    """Ray parameters ``(ta, tb)`` inside the slab ``wlo <= w <= whi`` (face frame), from 0
+    (the origin) to at most the current hit ``tcur``; empty when ``tb < ta``."""
+    ta = (whi - o[2]) / r[2]
+    tb = (wlo - o[2]) / r[2]
+    if ta > tb:
+        ta, tb = tb, ta
+    return max(ta, 0.0), min(tb, tcur)
+
+
 @njit(cache=True, parallel=True)
 def cast_spheres(O, D, T, K, N, P, SC, SR, SK, bu0, bv0, bs, bnu, bnv, bstart, bidx, swlo, swhi):
     """Rubble blobs and vegetation tufts (unions of spheres, binned on (u, v)).
@@ -881,15 +894,9 @@ def cast_spheres(O, D, T, K, N, P, SC, SR, SK, bu0, bv0, bs, bnu, bnv, bstart, b
         o = O[i]
         r = D[i]
         tcur = T[i]
-        # t range inside the sphere slab
         if abs(r[2]) < 1e-12:
             continue
-        ta = (swhi - o[2]) / r[2]
-        tb = (swlo - o[2]) / r[2]
-        if ta > tb:
-            ta, tb = tb, ta
-        ta = max(ta, 0.0)
-        tb = min(tb, tcur if tcur < np.inf else tb)
+        ta, tb = _slab_range(o, r, swlo, swhi, tcur)  # t range inside the sphere slab
         if tb < ta:
             continue
         ua = o[0] + ta * r[0]
@@ -925,6 +932,88 @@ def cast_spheres(O, D, T, K, N, P, SC, SR, SK, bu0, bv0, bs, bnu, bnv, bstart, b
             P[i] = -1
             for k in range(3):
                 N[i, k] = (o[k] + best * r[k] - SC[bsph, k]) / SR[bsph]
+
+
+@njit(cache=True, parallel=True)
+def cast_cover(O, D, T, K, N, P, WC, cu0, cv0, cres, wlo, whi):
+    """Soil / vegetation mantle: the solid between the rock and the height field ``WC``
+    (face frame, cell-centred raster, ``NEG`` where there is no mantle).
+
+    A ray is inside the mantle where it lies below ``WC`` before it reaches the rock (the
+    current hit ``T``). The ray is marched through the slab ``wlo <= w <= whi`` in steps of
+    at most half a cell along (u, v) and 10 cm in w up to just before the rock (a ray
+    inside the mantle there has entered it), and the first entry is refined by
+    bisection. Updates T, K, N, P in place (P = -1, K = KIND_COVER, N from the gradient of
+    ``WC``, or the ray's reverse where it enters through a patch edge).
+    """
+    m = O.shape[0]
+    for i in prange(m):
+        o = O[i]
+        r = D[i]
+        tcur = T[i]
+        if abs(r[2]) < 1e-12:
+            continue
+        ta, tb = _slab_range(o, r, wlo, whi, tcur)
+        if tb <= ta:
+            continue
+        ruv = math.sqrt(r[0] * r[0] + r[1] * r[1])
+        dt = min(0.5 * cres / max(ruv, 1e-9), 0.1 / abs(r[2]))
+        t0 = ta
+        g0 = o[2] + t0 * r[2] - _bilinear(WC, cu0, cv0, cres, o[0] + t0 * r[0], o[1] + t0 * r[1])
+        hit = -1.0
+        if g0 <= 0.0:
+            hit = t0
+        else:
+            tend = tb - 1e-6  # just before the rock: a ray still in the mantle there entered it
+            t1 = t0
+            while t1 < tend:
+                t1 = min(t0 + dt, tend)
+                g1 = (
+                    o[2]
+                    + t1 * r[2]
+                    - _bilinear(WC, cu0, cv0, cres, o[0] + t1 * r[0], o[1] + t1 * r[1])
+                )
+                if g1 <= 0.0:
+                    lo = t0
+                    hi = t1
+                    for _it in range(40):
+                        tm = 0.5 * (lo + hi)
+                        gm = (
+                            o[2]
+                            + tm * r[2]
+                            - _bilinear(WC, cu0, cv0, cres, o[0] + tm * r[0], o[1] + tm * r[1])
+                        )
+                        if gm <= 0.0:
+                            hi = tm
+                        else:
+                            lo = tm
+                        if hi - lo < 1e-5:
+                            break
+                    hit = hi
+                    break
+                t0 = t1
+        if hit < 0.0 or hit >= tcur:
+            continue
+        u = o[0] + hit * r[0]
+        v = o[1] + hit * r[1]
+        e = 0.5 * cres
+        wu0 = _bilinear(WC, cu0, cv0, cres, u - e, v)
+        wu1 = _bilinear(WC, cu0, cv0, cres, u + e, v)
+        wv0 = _bilinear(WC, cu0, cv0, cres, u, v - e)
+        wv1 = _bilinear(WC, cu0, cv0, cres, u, v + e)
+        T[i] = hit
+        K[i] = KIND_COVER
+        P[i] = -1
+        if wu0 < -1e29 or wu1 < -1e29 or wv0 < -1e29 or wv1 < -1e29:
+            for k in range(3):
+                N[i, k] = -r[k]
+        else:
+            n0 = -(wu1 - wu0) / (2.0 * e)
+            n1 = -(wv1 - wv0) / (2.0 * e)
+            nn = math.sqrt(n0 * n0 + n1 * n1 + 1.0)
+            N[i, 0] = n0 / nn
+            N[i, 1] = n1 / nn
+            N[i, 2] = 1.0 / nn
 
 
 @njit(cache=True, parallel=True)

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from jointmap.errors import ConfigError
+
 GNSS_PRESETS = {"consumer": (1.5, 3.0), "rtk": (0.03, 0.05), "none": (0.0, 0.0)}
 STANDOFF_RANGE_M = (15.0, 40.0)
 
@@ -198,10 +200,12 @@ def flight_plan(
     """
     n_images = int(n_images)
     if n_strips is None:
-        n_strips = 2 if n_images < 12 else 3
+        n_strips = 1 if n_images < 4 else 2 if n_images < 12 else 3
     n_strips = int(n_strips)
     if n_strips < 1 or n_images < 2 * n_strips:
-        raise ValueError(f"need >= 2 images per strip, got {n_images} images / {n_strips} strips")
+        raise ConfigError(
+            f"a flight plan needs >= 2 images per strip, got {n_images} images / {n_strips} strips"
+        )
     rng = np.random.default_rng([int(seed), 0xF11])
     sc = model.scenario
     if coverage is None:

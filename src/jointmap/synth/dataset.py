@@ -112,7 +112,7 @@ def make_dataset(
         try:
             render_site_images(
                 model, tmp, n_images=n, width=w, height=h, seed=int(rng.integers(1 << 30)),
-                gnss=gnss, n_strips=int(rng.integers(2, 4)) if n >= 6 else 2,
+                gnss=gnss, n_strips=int(rng.integers(2, 4)) if n >= 6 else 2 if n >= 4 else 1,
                 standoff_m=float(rng.uniform(15.0, 40.0)), tilt_deg=float(rng.uniform(1, 5)),
                 hfov_deg=float(rng.uniform(55.0, 80.0)), min_box_area_px=min_box_area_px,
             )  # fmt: skip

@@ -110,7 +110,7 @@ def generate_site(
     # hits on exposures too small to sample on the raster stay unlabelled slivers
     listed = np.isin(sim.facet_id, facets["facet_id"].to_numpy())
     sim.facet_id[~listed & (sim.facet_id >= 0)] = -1
-    kinds = point_kinds(sim.kind, sim.facet_id)
+    kinds = point_kinds(sim.kind, sim.facet_id, cover=model.cover is not None)
     pts = pd.DataFrame(
         {
             "point_index": np.arange(n_points, dtype=np.uint64),
@@ -168,6 +168,11 @@ def generate_site(
             "raster_res_m": res,
             "n_facets": int(len(facets)),
             "n_open_joints": int(len(model.arrays["SD"])),
+            **(
+                {"cover_share": round(float(model.cover["share"]), 4)}
+                if model.cover is not None
+                else {}
+            ),
         },
         "sets": [
             {

@@ -36,9 +36,10 @@ from PIL import Image
 
 from jointmap.io import atomic_output
 
+from ._kernels import KIND_COVER
 from .cameras import Intrinsics, flight_plan, gnss_centres, rotmat_to_qvec
 from .exif import gps_exif, to_lonlat
-from .labels import facet_boxes, write_coco, write_yolo
+from .labels import facet_boxes, mantle_windows, write_coco, write_yolo
 from .render import LightMap, cast_view, random_options, shade, sun_direction
 
 log = logging.getLogger(__name__)
@@ -211,7 +212,9 @@ def render_site_images(
             _write_png(tp, (fac + 1).astype(np.uint16))
         _write_png(out / "truth" / "images" / f"{name}_kind.png", geo.kind.astype(np.uint8))
         truths.append(tp)
-        boxes = facet_boxes(fac, min_box_area_px)
+        # with a mantle: one box per facet and window in the mantle (labels.py)
+        windows = mantle_windows(geo.kind, KIND_COVER) if model.cover is not None else None
+        boxes = facet_boxes(fac, min_box_area_px, windows)
         write_yolo(out / "labels" / f"{name}.txt", boxes, width, height)
         boxes_all.append(boxes)
         coco_imgs.append({"file_name": f"{name}.jpg", "width": width, "height": height})

@@ -7,6 +7,11 @@ of those pixels, ``[x0, x1) x [y0, y1)`` in COLMAP pixel coordinates. YOLO lines
 ``0 cx cy w h`` (class 0 ``discontinuity``, normalised to [0, 1]); COCO boxes are
 ``[x, y, w, h]`` in pixels with ``category_id`` 1 (``discontinuity``) and the extra key
 ``facet_id``.
+
+Where a scene has a soil / vegetation mantle (a scenario ``cover`` block), a facet seen
+through several separate windows in the mantle gets one box per window (``regions``: the
+connected components of the pixels that are not mantle), as an annotator boxes each exposed
+patch; without a mantle there is one region and one box per facet.
 """
 
 from __future__ import annotations
@@ -21,13 +26,33 @@ from jointmap.io import atomic_output
 CLASS_NAME = "discontinuity"
 
 
-def facet_boxes(facets: np.ndarray, min_area_px: int = 64) -> list[dict]:
-    """Boxes of the facets visible in a truth image (H, W) int32 (-1 = no facet)."""
+def facet_boxes(
+    facets: np.ndarray, min_area_px: int = 64, regions: np.ndarray | None = None
+) -> list[dict]:
+    """Boxes of the facets visible in a truth image (H, W) int32 (-1 = no facet).
+
+    ``regions`` (H, W) int, optional: one box per facet and region (e.g. the windows of a
+    mantle, :func:`mantle_windows`); each box needs ``min_area_px`` pixels of its own.
+    """
     f = np.asarray(facets)
     ys, xs = np.nonzero(f >= 0)
     if len(ys) == 0:
         return []
     ids = f[ys, xs]
+    if regions is not None:
+        out = []
+        reg = np.asarray(regions)[ys, xs]
+        order = np.lexsort((reg, ids))
+        ids, reg, ys, xs = ids[order], reg[order], ys[order], xs[order]
+        cut = np.flatnonzero((np.diff(ids) != 0) | (np.diff(reg) != 0)) + 1
+        for s, e in zip(np.r_[0, cut], np.r_[cut, len(ids)], strict=True):
+            if e - s < min_area_px:
+                continue
+            yy, xx = ys[s:e], xs[s:e]
+            out.append({"facet_id": int(ids[s]), "x0": int(xx.min()), "y0": int(yy.min()),
+                        "x1": int(xx.max()) + 1, "y1": int(yy.max()) + 1,
+                        "area_px": int(e - s)})  # fmt: skip
+        return out
     order = np.argsort(ids, kind="stable")
     ids, ys, xs = ids[order], ys[order], xs[order]
     uniq, start, count = np.unique(ids, return_index=True, return_counts=True)
@@ -47,6 +72,15 @@ def facet_boxes(facets: np.ndarray, min_area_px: int = 64) -> list[dict]:
             }
         )
     return out
+
+
+def mantle_windows(kind: np.ndarray, mantle_kind: int) -> np.ndarray:
+    """Connected components (8-connected) of the pixels of a kind image that are not the
+    mantle: the windows through which the rock is seen."""
+    from scipy import ndimage
+
+    lab, _n = ndimage.label(np.asarray(kind) != mantle_kind, structure=np.ones((3, 3), bool))
+    return lab
 
 
 def yolo_lines(boxes: list[dict], width: int, height: int) -> list[str]:

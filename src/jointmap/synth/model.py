@@ -37,7 +37,12 @@ The rock face is a stepped surface built from the joint sets like a real blocky 
   rough walls (the joint plane's roughness, shifted by the aperture along the normal, so
   the aperture is exact everywhere) and a bottom; rubble blobs at the toe and vegetation
   tufts are unions of spheres; the ground in front of the toe is a horizontal plane and
-  nothing above the crest level is rock.
+  nothing above the crest level is rock;
+* an optional contiguous soil / vegetation mantle (the scenario's ``cover`` block, kind
+  ``cover``, :meth:`SlopeModel._build_cover`): a thresholded smooth random field of
+  metre-scale patches lying over the rock as a height field, so the rock below is neither
+  scanned nor photographed (it has its own random stream: the rock is the same with or
+  without it).
 
 A facet (``facet_id``) is one spatially connected exposure of one joint (found on a
 raster of the face at :attr:`SlopeModel.res` resolution) or one wall of an open joint;
@@ -68,6 +73,7 @@ KIND_NAMES = {
     K.KIND_VEG: "vegetation",
     K.KIND_WALL: "facet",
     K.KIND_SLOTBOT: "slope_face_other",
+    K.KIND_COVER: "cover",
 }
 N_WAVES = 2
 MIN_NW = 0.05  # |n . w| below which a plane cannot be a height field over the face
@@ -81,6 +87,13 @@ CAP_SPACINGS = 3.0
 #: envelope; a column walk stops there.
 FILL_SPACINGS = 3.0
 MAX_WALK = 12
+#: Cover (soil / vegetation mantle) raster: cell size (m, rounded to a multiple of the
+#: model raster), envelope smoothing (m) and the edge ramp of the thresholded field (in
+#: field standard deviations over which the mantle thickens from its edge to its core).
+COVER_RES_M = 0.09
+COVER_ENVELOPE_M = 0.6
+COVER_RAMP_SD = 0.6
+COVER_SEED = 0xC0E5
 #: Blast-damaged fill relief: waves of wavelength 0.25-3 m, total RMS (m).
 FILL_WAVES = 12
 FILL_RMS_M = 0.06
@@ -134,6 +147,7 @@ class SlopeModel:
     planes: dict = field(repr=False, default_factory=dict)
     arrays: dict = field(repr=False, default_factory=dict)
     families: list = field(repr=False, default_factory=list)
+    cover: dict | None = field(repr=False, default=None)
 
     # ------------------------------------------------------------------ frames
     def world_to_face(self, x_local: np.ndarray) -> np.ndarray:
@@ -168,6 +182,7 @@ class SlopeModel:
         m._build_components()
         m._build_slots(rng)
         m._build_spheres(rng)
+        m._build_cover()
         log.info(
             "model %s seed %d: %d planes, %d cones, %d facets, %d slots, %d spheres",
             scenario.name,
@@ -840,6 +855,101 @@ class SlopeModel:
             swhi=swhi,
         )
 
+    def _build_cover(self) -> None:
+        """Contiguous soil / vegetation mantle of the scenario's ``cover`` block.
+
+        A smooth Gaussian random field (sigma ``patch_size_m / 2``) is thresholded into
+        patches; inside a patch the mantle top is a smooth upper envelope of the rock (block
+        maxima, ``COVER_ENVELOPE_M`` max filter + Gaussian) lowered by ``thickness_m`` at the
+        patch edge and raised by ``thickness_m`` in the core (ramp over ``COVER_RAMP_SD``
+        field sd), so the mantle fills hollows at its edges and buries the blocks in its
+        core. The threshold is found by bisection so that the share of the face (strike
+        width x face height) whose rock lies below the mantle is ``share``. Uses its own
+        random stream, so the rock and everything else are those of the scenario without
+        the block.
+        """
+        cs = self.scenario.cover
+        if cs is None or cs.share <= 0.0:
+            self.cover = None
+            return
+        rng = np.random.default_rng([self.seed, COVER_SEED])
+        r = self.raster
+        H = r["H"]
+        f = max(1, int(round(COVER_RES_M / r["res"])))
+        cres = f * r["res"]
+        nu, nv = H.shape[0] // f, H.shape[1] // f
+        Hb = H[: nu * f, : nv * f].reshape(nu, f, nv, f)
+        valid = (Hb > -1e29).all(axis=(1, 3))
+        hmean = np.where(valid, Hb.mean(axis=(1, 3)), K.NEG)
+        hmax = Hb.max(axis=(1, 3))
+        # fill invalid cells with the nearest valid value before smoothing
+        idx = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
+        hfill = hmax[idx[0], idx[1]]
+        size = max(3, int(round(COVER_ENVELOPE_M / cres)) | 1)
+        env = ndimage.gaussian_filter(
+            ndimage.maximum_filter(hfill, size=size), size / 4.0, mode="nearest"
+        )
+        uc = r["u0"] + (np.arange(nu) + 0.5) * cres
+        vc = r["v0"] + (np.arange(nv) + 0.5) * cres
+        sc = self.scenario
+        face = (
+            valid
+            & (np.abs(uc) <= sc.width_m / 2)[:, None]
+            & ((vc >= 0.0) & (vc <= self.v_top))[None, :]
+        )
+        field_ = ndimage.gaussian_filter(
+            rng.standard_normal((nu, nv)), cs.patch_size_m / 2.0 / cres, mode="wrap"
+        )
+        field_ = (field_ - field_[face].mean()) / max(field_[face].std(), 1e-12)
+        t0 = cs.thickness_m
+
+        def top(tau: float) -> np.ndarray:
+            ramp = np.clip((field_ - tau) / COVER_RAMP_SD, 0.0, 1.0)
+            ramp = ramp * ramp * (3.0 - 2.0 * ramp)
+            return np.where(face & (field_ > tau), env - t0 + 2.0 * t0 * ramp, K.NEG)
+
+        def share(tau: float) -> float:
+            return float((top(tau) > hmean)[face].mean())
+
+        lo, hi = -6.0, 6.0  # share(lo) ~ 1 (or its maximum), share(hi) = 0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if share(mid) > cs.share:
+                lo = mid
+            else:
+                hi = mid
+        tau = hi if abs(share(hi) - cs.share) <= abs(share(lo) - cs.share) else lo
+        wc = top(tau)
+        # a ray (which stops at the rock) can only be inside the mantle between the rock and
+        # the mantle top where the top is above the rock: that range is the casting slab
+        ok = (wc > hmean) & face
+        near = ndimage.binary_dilation(ok, iterations=2) & valid
+        hmin = Hb.min(axis=(1, 3))
+        self.cover = dict(
+            WC=np.ascontiguousarray(wc),
+            u0=float(r["u0"]),
+            v0=float(r["v0"]),
+            res=float(cres),
+            wlo=float(hmin[near].min()) - 0.05 if ok.any() else 0.0,
+            whi=float(wc[ok].max()) + 0.01 if ok.any() else 0.0,
+            share=share(tau),
+            covered=(wc > hmean) & face,
+            face=face,
+        )
+        log.info("cover: %.3f of the face (target %.3f)", self.cover["share"], cs.share)
+
+    def cover_height(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Mantle top w (face frame) at (u, v); NaN where there is no mantle."""
+        u = np.asarray(u, float)
+        out = np.full(u.shape, np.nan)
+        if self.cover is None:
+            return out
+        c = self.cover
+        x = (u - c["u0"]) / c["res"] - 0.5
+        y = (np.asarray(v, float) - c["v0"]) / c["res"] - 0.5
+        w = ndimage.map_coordinates(c["WC"], np.stack([x, y]), order=0, mode="constant", cval=K.NEG)
+        return np.where(w > -1e29, w, out)
+
     # ------------------------------------------------------------------ casting
     _SURFACE_KEYS = ("CP", "CR", "ENV", "PN", "PD", "PQ", "PE1", "PE2", "PWAV", "PCUR", "PROUGH")
 
@@ -847,7 +957,7 @@ class SlopeModel:
         """Block and plane arrays every exact surface kernel takes, in kernel order."""
         return tuple(self.arrays[k] for k in self._SURFACE_KEYS)
 
-    def _cast_face_frame(self, O: np.ndarray, D: np.ndarray, tmax: float = 1e4):
+    def _cast_face_frame(self, O: np.ndarray, D: np.ndarray, tmax: float = 1e4, cover: bool = True):
         a = self.arrays
         r = self.raster
         zf = self.R @ np.array([0.0, 0.0, 1.0])
@@ -890,6 +1000,11 @@ class SlopeModel:
                 a["PE2"],
                 a["PROUGH"],
             )
+        if cover and self.cover is not None:
+            c = self.cover
+            K.cast_cover(
+                O, D, T, Kd, N, P, c["WC"], c["u0"], c["v0"], c["res"], c["wlo"], c["whi"]
+            )  # fmt: skip
         if len(a["SR"]):
             b = self.sphere_bins
             K.cast_spheres(
@@ -946,10 +1061,12 @@ class SlopeModel:
         *,
         chunk: int = 1 << 20,
         tmax: float = 1e4,
+        cover: bool = True,
     ) -> RayHits:
         """Cast rays given in world-local coordinates (world minus :attr:`origin`).
 
         ``directions`` need not be unit; ``t`` is returned in units of the unit direction.
+        ``cover=False`` ignores the soil / vegetation mantle (the bare rock, for truth).
         """
         O = np.ascontiguousarray(origins, dtype=float).reshape(-1, 3)
         D = np.ascontiguousarray(directions, dtype=float).reshape(-1, 3)
@@ -960,7 +1077,7 @@ class SlopeModel:
         for s in range(0, len(D), chunk):
             Of = np.ascontiguousarray(self.world_to_face(O[s : s + chunk]))
             Df = np.ascontiguousarray(self.world_to_face(D[s : s + chunk]))
-            T, F, N, Kd, P, S = self._cast_face_frame(Of, Df, tmax)
+            T, F, N, Kd, P, S = self._cast_face_frame(Of, Df, tmax, cover)
             outs.append((T, F, self.face_to_world(N), Kd, P, S))
         cat = [np.concatenate([o[i] for o in outs]) if outs else np.zeros(0) for i in range(6)]
         return RayHits(

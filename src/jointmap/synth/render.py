@@ -34,6 +34,7 @@ from scipy import ndimage
 from .cameras import CameraPose, Intrinsics
 from .texture import (
     KIND_BREAK,
+    KIND_COVER,
     KIND_GROUND,
     KIND_JOINT,
     KIND_NONE,
@@ -45,7 +46,7 @@ from .texture import (
 )
 
 BLOCK = 8
-SMOOTH_KINDS = (KIND_JOINT, KIND_BREAK, KIND_GROUND)
+SMOOTH_KINDS = (KIND_JOINT, KIND_BREAK, KIND_GROUND, KIND_COVER)
 
 
 # ----------------------------------------------------------------------------- light map
@@ -151,6 +152,8 @@ class LightMap:
         U, V = np.meshgrid(uu, vv, indexing="ij")
         w, _p = model.surface_height(U.ravel(), V.ravel())
         w = np.asarray(w, float).reshape(U.shape)
+        if getattr(model, "cover", None) is not None:  # the mantle casts shadows too
+            w = np.fmax(w, model.cover_height(U, V))
         X = model.face_to_world(np.stack([U, V, w], axis=-1))
         w = np.where(np.isfinite(w) & (X[..., 2] <= sc.height_m) & (X[..., 2] >= -0.5), w, -1e30)
         sun_f = model.world_to_face(np.asarray(sun_world, float))

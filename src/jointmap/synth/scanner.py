@@ -177,6 +177,7 @@ def scan(model: SlopeModel, n_points: int, seed: int) -> Scan:
     refl = {"limestone": 0.75, "sandstone": 0.6, "granite": 0.65}.get(sc.lithology, 0.6)
     rho = np.full(n, refl)
     rho[kind == K.KIND_VEG] = 0.35
+    rho[kind == K.KIND_COVER] = 0.4
     rho[kind == K.KIND_GROUND] = 0.5
     rho[kind == K.KIND_RUBBLE] = refl * 0.9
     rho[kind == KIND_OUTLIER] = 0.15

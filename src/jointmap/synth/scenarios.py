@@ -54,6 +54,21 @@ class ScannerSpec:
 
 
 @dataclass(frozen=True)
+class CoverSpec:
+    """Contiguous soil / vegetation mantle lying over the rock face (opt-in ``cover`` key).
+
+    ``share``: fraction (0-0.9) of the face area (strike width x face height) hidden under
+    the mantle; ``patch_size_m``: correlation length of the random field that is thresholded
+    into patches (patches are a few times this across); ``thickness_m``: mantle thickness in
+    the patch cores above a smooth envelope of the rock (it thins to nothing at the edges).
+    """
+
+    share: float
+    patch_size_m: float
+    thickness_m: float
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario (see the YAML files for the meaning of each field)."""
 
@@ -81,6 +96,7 @@ class Scenario:
     outlier_share: float
     scanners: tuple[ScannerSpec, ...]
     source: str
+    cover: CoverSpec | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """Plain-data view (for site.yaml)."""
@@ -166,6 +182,27 @@ def _parse_set(r: _Reader) -> SetSpec:
     )
 
 
+COVER_KEYS = ("share", "patch_size_m", "thickness_m")
+
+
+def _parse_cover(r: _Reader) -> CoverSpec | None:
+    """The optional ``cover`` block (absent or null: no mantle)."""
+    if r.data.get("cover") is None:
+        return None
+    c = r.sub("cover")
+    extra = sorted(set(c.data) - set(COVER_KEYS))
+    if extra:
+        raise ConfigError(
+            f"{r.file}: unknown key(s) {', '.join('cover.' + k for k in extra)}; "
+            f"cover takes {', '.join(COVER_KEYS)}"
+        )
+    return CoverSpec(
+        share=c.num("share", 0.0, 0.9),
+        patch_size_m=c.num("patch_size_m", 0.3, 50.0),
+        thickness_m=c.num("thickness_m", 0.02, 3.0, 0.3),
+    )
+
+
 def parse_scenario(data: Any, file: str) -> Scenario:
     """Validate one scenario mapping; ``file`` names it in error messages."""
     r = _Reader(data, file)
@@ -225,6 +262,7 @@ def parse_scenario(data: Any, file: str) -> Scenario:
         outlier_share=noise.num("outlier_share", 0.0, 0.2),
         scanners=tuple(scanners),
         source=file,
+        cover=_parse_cover(r),
     )
 
 

@@ -11,7 +11,8 @@ Surfaces:
   sandstone, granite, ... see :data:`LITHOLOGIES`) mixed by fBm mottling, bedding bands
   along the bedding normal, mineral speckle, per-facet tint, iron/manganese weathering stains
   elongated down the dip (stronger on old joint surfaces than on fresh break faces);
-* ground: soil and gravel; vegetation: foliage greens.
+* ground: soil and gravel; vegetation: foliage greens; cover (the soil / vegetation mantle
+  of a scenario's ``cover`` block): brown soil mottled with patches of grass and moss.
 
 Colours are linear RGB albedos in [0, 1].
 """
@@ -27,6 +28,7 @@ from numba import njit, prange
 KIND_NONE, KIND_JOINT, KIND_BREAK, KIND_GROUND, KIND_RUBBLE, KIND_VEG, KIND_WALL, KIND_SLOTBOT = (
     range(8)
 )
+KIND_COVER = 9
 
 # palette rows: base, dark, stain (iron), streak (manganese/algae), speckle light, speckle dark
 # then scalars: mottle, bedding strength, bedding period (m), speckle strength, stain strength
@@ -175,6 +177,16 @@ def shade_albedo(X, kind, facet, plane, footprint, pal, sc, bed_n, down, seed, o
             out[i, 0] = (0.05 + 0.05 * n2) * g * (0.4 + 0.6 * dk)
             out[i, 1] = (0.12 + 0.08 * n1) * g * (0.4 + 0.6 * dk)
             out[i, 2] = 0.03 * g * (0.4 + 0.6 * dk)
+            continue
+        if k == KIND_COVER:
+            n1 = fbm(x, y, z, 0.7, 10, fp, seed + 301)
+            n2 = fbm(x, y, z, 5.0, 7, fp, seed + 311)
+            n3 = fbm(x, y, z, 18.0, 4, fp, seed + 321)
+            grass = _smooth(0.42, 0.58, n1)  # 0 = bare soil, 1 = grass / moss
+            b = 0.7 + 0.6 * (n2 - 0.5) * 2.0 * 0.5 + 0.3 * (n3 - 0.5)
+            out[i, 0] = (0.30 * (1.0 - grass) + 0.09 * grass) * b
+            out[i, 1] = (0.24 * (1.0 - grass) + 0.16 * grass) * b
+            out[i, 2] = (0.17 * (1.0 - grass) + 0.05 * grass) * b
             continue
         if k == KIND_GROUND:
             n1 = fbm(x, y, z, 0.6, 11, fp, seed + 201)

@@ -136,7 +136,8 @@ def facet_jrc_batch(model: SlopeModel, facets, centres, normals) -> list[tuple]:
         pts = c + s[None, :, None] * dvec + off[:, None, None] * across
         O.append((pts + lift * n).reshape(-1, 3))
         Dr.append(np.broadcast_to(-n, (len(off) * ns, 3)))
-    h = model.cast(np.concatenate(O), np.concatenate(Dr))
+    # the bare rock: a soil / vegetation mantle over the facet is not part of its roughness
+    h = model.cast(np.concatenate(O), np.concatenate(Dr), cover=False)
     k = len(off) * ns
     out = []
     for i, f in enumerate(facets):
@@ -448,12 +449,17 @@ KIND_STRINGS = {
     K.KIND_VEG: "vegetation",
     8: "outlier",
     K.KIND_NONE: "none",
+    K.KIND_COVER: "cover",
 }
 
 
-def point_kinds(kind: np.ndarray, facet: np.ndarray) -> pd.Categorical:
-    """Per-point kind strings; joint hits with no resolvable facet are 'facet_sliver'."""
-    names = np.array([KIND_STRINGS.get(k, "none") for k in range(9)], dtype=object)
+def point_kinds(kind: np.ndarray, facet: np.ndarray, *, cover: bool = False) -> pd.Categorical:
+    """Per-point kind strings; joint hits with no resolvable facet are 'facet_sliver'.
+
+    ``cover=True`` (a scenario with a ``cover`` block) adds the category ``cover`` (soil /
+    vegetation mantle, not a discontinuity); without it the categories are unchanged.
+    """
+    names = np.array([KIND_STRINGS.get(k, "none") for k in range(10)], dtype=object)
     s = names[kind.astype(np.int64)]
     s[(kind == K.KIND_JOINT) & (facet < 0)] = "facet_sliver"
     cats = [
@@ -466,4 +472,6 @@ def point_kinds(kind: np.ndarray, facet: np.ndarray) -> pd.Categorical:
         "outlier",
         "none",
     ]
+    if cover:
+        cats.append("cover")
     return pd.Categorical(s, categories=cats)

@@ -1,9 +1,11 @@
 name: limestone_covered
 description: >-
   Limestone Scene A geometry (limestone_blocky's joint sets) with the face only partly
-  exposed: the generator's densest vegetation cover (tufts over about half the face area)
-  and a talus apron of large blocks piled against the toe, for the guided-segmentation
-  speed benchmark (detections, and so ROIs, fall only on the exposed rock).
+  exposed: a contiguous soil and grass mantle in metre-scale patches buries 55 % of the
+  face (the rock under it is neither scanned nor photographed), sparse vegetation tufts
+  grow on the exposed rock, and a talus apron of large blocks is piled against the toe;
+  for the guided-segmentation speed benchmark (detections, and so ROIs, fall only on the
+  exposed rock).
 lithology: limestone
 origin: {easting: 500000.0, northing: 4000000.0, elevation: 300.0}
 crs_epsg: 32650
@@ -42,7 +44,10 @@ sets:
     curvature: {share: 0.0, radius_m: [20.0, 60.0]}
     open: {share: 0.2, aperture_mm: [5.0, 25.0]}
 rubble: {share: 0.5, size_m: [1.0, 3.0], toe_band_m: 1.0}
-vegetation: {share: 0.5, tuft_radius_m: [0.1, 0.3]}
+vegetation: {share: 0.1, tuft_radius_m: [0.1, 0.3]}
+# soil / vegetation mantle: share of the face area buried, correlation length of the
+# patch field (patches are a few metres across) and mantle thickness in the patch cores
+cover: {share: 0.55, patch_size_m: 3.0, thickness_m: 0.3}
 noise: {sigma0_mm: 2.5, range_coeff_per_m: 0.004, max_mm: 15.0, outlier_share: 0.003}
 scanners:
   - {distance_m: 35.0, lateral_m: -8.0, height_m: 1.6, weight: 0.5}
