@@ -40,3 +40,16 @@ def test_held_out_scenario_dataset(tmp_path, capsys):
     assert main([*args, "--test-scenarios", "limestone_blocky"]) != 0
     err = capsys.readouterr().err
     assert "not among --scenarios" in err and "Traceback" not in err
+
+
+def test_too_few_images_per_site_is_one_line(tmp_path, capsys):
+    """One image cannot make a flight strip: a one-line config error, no traceback; two
+    images make one strip of two."""
+    args = ["synth-dataset", "--out", str(tmp_path / "ds"), "--scenarios", "granite_steep"]
+    args += ["--seeds", "0", "--image-size", "160x120"]
+    assert main([*args, "--images-per-site", "1"]) != 0
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith("jointmap: config error: a flight plan needs")
+    assert main([*args, "--images-per-site", "2"]) == 0
+    assert len(list((tmp_path / "ds" / "images").rglob("*.jpg"))) == 2
