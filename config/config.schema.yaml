@@ -484,6 +484,10 @@ properties:
         maximum: 45
         default: 8.0
         description: merge angle (deg)
+      split_at_crossings:
+        type: boolean
+        default: true
+        description: split planes into the exposures that points of other surfaces separate
       merge_distance_m:
         type: [number, "null"]
         exclusiveMinimum: 0

@@ -3,11 +3,17 @@
 import numpy as np
 import pytest
 from _synth_planes import UTM, make_sets_cloud, match_planes, rectangle
+from scipy.spatial import cKDTree
 
 from jointmap.params.orientation import axial_angle_deg, dip_dipdir2normal, normal2dip_dipdir
 from jointmap.params.trace import plane_frame
 from jointmap.segment import PLANE_COLUMNS, SET_COLUMNS, SegmentConfig, segment_cloud
-from jointmap.segment.planes import fit_plane_lsq, fit_plane_msac, relief_ratio
+from jointmap.segment.planes import (
+    fit_plane_lsq,
+    fit_plane_msac,
+    relief_ratio,
+    split_at_barriers,
+)
 
 
 @pytest.fixture(scope="module")
@@ -346,3 +352,62 @@ def test_noise_is_measured_so_a_noisier_small_plane_is_kept(noise):
     assert np.all(iou > 0.9) and len(r.planes) == 2
     assert r.flags["n_nonplanar_planes"] == 0
     assert r.flags["noise_m"] == pytest.approx(noise, rel=0.3)
+
+
+def _two_pieces(rng, gap, *, groove, off=0.0):
+    """Two 1.5 m squares of one plane (60/120) side by side along dip, ``gap`` apart
+    (the second ``off`` along the normal); ``groove``: the gap holds a 45-degree V groove
+    (the trace strip of a crossing joint), else it is a scan hole."""
+    n = dip_dipdir2normal(60, 120)[0]
+    e1, e2 = plane_frame(n)
+    a, _ = rectangle(rng, 60, 120, (0, 0, 0), size=(1.5, 1.5), spacing=0.025, noise=0.002)
+    b, _ = rectangle(
+        rng, 60, 120, (1.5 + gap) * e1 + off * n, size=(1.5, 1.5), spacing=0.025, noise=0.002
+    )
+    pts, lab = [a, b], [np.zeros(len(a), int), np.ones(len(b), int)]
+    if groove:
+        u, v = rng.uniform(0, gap, 400), rng.uniform(-0.75, 0.75, 400)
+        h = -(gap / 2 - np.abs(u - gap / 2)) + rng.normal(0, 0.002, u.size)
+        pts.append((0.75 + u)[:, None] * e1 + v[:, None] * e2 + h[:, None] * n)
+        lab.append(np.full(u.size, -1))
+    return np.concatenate(pts) + UTM, np.concatenate(lab)
+
+
+def test_exposures_separated_by_a_crossing_groove_are_split_a_scan_hole_is_not():
+    # a groove 8 cm wide between two coplanar pieces: the plane graph bridges it (one
+    # plane without the split), but the groove's points separate two exposures
+    p, lab = _two_pieces(np.random.default_rng(0), 0.08, groove=True)
+    off = segment_cloud(p, config=SegmentConfig(split_at_crossings=False))
+    assert len(off.planes) == 1
+    on = segment_cloud(p)
+    assert len(on.planes) == 2 and on.flags["n_split_at_crossings"] == 1
+    iou, ids = match_planes(lab, on.plane_id)
+    assert np.all(iou > 0.95) and ids[0] != ids[1]
+    # the same pieces across a 5 cm scan hole (no points between): one exposure
+    p, lab = _two_pieces(np.random.default_rng(0), 0.05, groove=False)
+    r = segment_cloud(p)
+    assert len(r.planes) == 1 and r.flags["n_split_at_crossings"] == 0
+    assert np.mean(r.plane_id[lab >= 0] == 0) > 0.99
+    # two parallel planes 5 cm apart across the groove stay two planes
+    p, lab = _two_pieces(np.random.default_rng(0), 0.08, groove=True, off=0.05)
+    r = segment_cloud(p)
+    iou, _ = match_planes(lab, r.plane_id)
+    assert len(r.planes) == 2 and np.all(iou > 0.95)
+
+
+def test_split_at_barriers_direct():
+    # a 2 x 1 m strip of one plane, one label; a row of barrier points across its middle
+    # splits it; the same row stopping short of one edge does not
+    g = np.stack(np.meshgrid(np.arange(0, 2.0, 0.02), np.arange(0, 1.0, 0.02)), -1).reshape(-1, 2)
+    for full, parts in ((True, 2), (False, 1)):
+        on_row = np.abs(g[:, 0] - 1.0) < 0.011
+        if not full:
+            on_row &= g[:, 1] < 0.8
+        xyz = np.c_[g, np.where(on_row, 0.005, 0.0)]
+        lab = np.where(on_row, -1, 0)
+        tree = cKDTree(xyz)
+        dist, idx = tree.query(xyz, k=12)
+        out, parent = split_at_barriers(xyz, lab, 1, idx, dist, on_row, radius_m=0.06, min_size=50)
+        assert len(np.unique(out[out >= 0])) == parts
+        assert len(parent) == parts - 1 and np.all(parent == 0)
+        assert np.all(out[on_row] == -1)

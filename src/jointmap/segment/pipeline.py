@@ -18,7 +18,8 @@ Method (improving on Liu et al. 2026, Sec. 2.3.2):
    least squares on the points inside a band that adapts to the plane's own scatter,
    counting only points whose local normal is within ``plane_normal_max_deg``); the
    inliers of each plane are split into connected exposures (one plane per exposure);
-   region growth into edge points, merging of touching coplanar exposures, carry-back to
+   region growth into edge points, merging of touching coplanar exposures, splitting of
+   a plane into the exposures that a crossing surface separates, carry-back to
    all points by a plane distance test; fragments under ``min_plane_points`` and the
    scanned ground (near-horizontal planes at the cloud's base) and non-planar patches
    (noise-corrected relief too large for their extent: broken rock) are dropped.
@@ -70,6 +71,7 @@ from jointmap.segment.planes import (
     grow_labels,
     moments_fit,
     relief_ratio,
+    split_at_barriers,
 )
 from jointmap.segment.sets import find_sets, refine_sets
 
@@ -184,6 +186,10 @@ class SegmentConfig:
         Upper bound of the band / s.
     merge_angle_deg : float
         Touching exposures closer than this in orientation are merged if coplanar.
+    split_at_crossings : bool
+        After merging, split a plane into the exposures that points of other surfaces
+        (a crossing joint's trace strip, a step) separate
+        (:func:`jointmap.segment.planes.split_at_barriers`); scan holes split nothing.
     merge_distance_m : float or None
         Coplanarity tolerance for merging, and the smallest spacing between distinct
         parallel planes; None: max(3 sigma_full, 2 s).
@@ -262,6 +268,7 @@ class SegmentConfig:
     band_sigma: float = 3.0
     band_max_spacings: float = 10.0
     merge_angle_deg: float = 8.0
+    split_at_crossings: bool = True
     merge_distance_m: float | None = None
     min_plane_points: int = 200
     plane_max_relief_ratio: float = 0.015
@@ -998,6 +1005,23 @@ def segment_cloud(
     pn, pd_, cen, rms, cntp = moments_fit(w, wl, n_pl)
     flags["n_merged"] = n_merged
     logger.info("merged %d touching coplanar pairs -> %d planes", n_merged, n_pl)
+    if cfg.split_at_crossings:
+        # separate exposures of one joint plane that a crossing surface divides
+        wl, parent = split_at_barriers(
+            w,
+            wl,
+            n_pl,
+            geo.knn_idx,
+            geo.knn_dist_m,
+            (wl >= 0) | ~planar,
+            radius_m=r_conn,
+            min_size=min_work,
+        )
+        flags["n_split_at_crossings"] = len(parent)
+        if len(parent):
+            n_pl += len(parent)
+            pband = np.r_[pband, pband[parent]]
+            pn, pd_, cen, rms, cntp = moments_fit(w, wl, n_pl)
     # ---- carry back to all points ------------------------------------------------------
     lab = wl[inv]
     ok_pl = np.isfinite(pn[:, 0])

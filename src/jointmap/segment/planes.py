@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from jointmap.params.orientation import orient_upward
 
@@ -25,6 +26,7 @@ __all__ = [
     "moments_fit",
     "relief_ratio",
     "cloud_noise_m",
+    "split_at_barriers",
 ]
 
 logger = logging.getLogger(__name__)
@@ -467,3 +469,79 @@ def moments_fit(
     rms = np.sqrt(np.clip(w[:, 0], 0, None))
     rms[bad] = np.nan
     return nrm, d, cen, rms, cnt
+
+
+def split_at_barriers(
+    xyz_m: np.ndarray,
+    plane_of: np.ndarray,
+    n_planes: int,
+    knn_idx: np.ndarray,
+    knn_dist_m: np.ndarray,
+    barrier: np.ndarray,
+    *,
+    radius_m: float,
+    min_size: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Split planes into the exposures that points of other surfaces separate.
+
+    A joint plane shows on the face as separate exposures where another surface (the
+    trace strip of a crossing joint, a step) crosses it. An edge between two points of one
+    plane (k-NN, at most ``radius_m``) is cut when a ``barrier`` point (another plane's, or
+    one that is not locally planar) not of that plane lies inside its Gabriel ball (closer
+    to the edge's midpoint than half its length; Gabriel & Sokal 1969), so a plane's
+    connected parts are the exposures that a continuous line of foreign points separates.
+    A scan hole (no points) cuts nothing; a foreign patch that does not cross the plane
+    leaves it connected. Parts of at least ``min_size`` points other than the largest
+    become new planes (numbered from ``n_planes``); smaller parts stay.
+
+    Returns
+    -------
+    (plane_of, parent) : the relabelled (M,) int64 ndarray and, per new plane
+    ``n_planes + i``, the plane it was split from (int64).
+    """
+    lab = np.asarray(plane_of, np.int64).copy()
+    m = len(lab)
+    if m == 0 or n_planes == 0:
+        return lab, np.zeros(0, np.int64)
+    bidx = np.flatnonzero(barrier)
+    if len(bidx) == 0:
+        return lab, np.zeros(0, np.int64)
+    tree = cKDTree(xyz_m[bidx])
+    rows, cols = [], []
+    kk = knn_idx.shape[1]
+    chunk = 262144
+    for s in range(0, m, chunk):
+        e = min(s + chunk, m)
+        i = np.repeat(np.arange(s, e), kk - 1)
+        j = knn_idx[s:e, 1:kk].ravel().astype(np.int64)
+        dd = knn_dist_m[s:e, 1:kk].ravel()
+        ok = (lab[i] >= 0) & (lab[i] == lab[j]) & (dd <= radius_m)
+        i, j, dd = i[ok], j[ok], dd[ok]
+        mid = 0.5 * (xyz_m[i] + xyz_m[j])
+        dq, iq = tree.query(mid, k=4, distance_upper_bound=0.5 * radius_m)
+        hit = np.isfinite(dq) & (dq < 0.5 * dd[:, None] * (1.0 - 1e-6))
+        iq = np.where(hit, iq, 0)
+        foreign = hit & (lab[bidx[iq]] != lab[i][:, None])
+        keep = ~foreign.any(axis=1)
+        rows.append(i[keep])
+        cols.append(j[keep])
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    g = coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(m, m))
+    _, comp = connected_components(g, directed=False)
+    sel = np.flatnonzero(lab >= 0)
+    # parts per plane: (plane, component) pairs, sizes
+    key = lab[sel] * (comp.max() + 1) + comp[sel]
+    uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    pl = uk // (comp.max() + 1)
+    # largest part of each plane keeps its id; other parts of >= min_size get new ids
+    o = np.lexsort((-cnt, pl))
+    first = np.r_[True, pl[o][1:] != pl[o][:-1]]
+    new = np.full(len(uk), -1, np.int64)
+    cand = o[~first & (cnt[o] >= min_size)]
+    new[cand] = n_planes + np.arange(len(cand))
+    moved = new[inv] >= 0
+    lab[sel[moved]] = new[inv][moved]
+    if len(cand):
+        logger.info("split %d plane exposures at crossing surfaces", len(cand))
+    return lab, pl[cand].astype(np.int64)
