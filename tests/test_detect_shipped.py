@@ -27,12 +27,6 @@ def test_weights_match_sidecar():
     assert side["metrics"]["test"]["map50"] > 0.3  # held-out scenario, pycocotools
 
 
-@pytest.mark.xfail(
-    reason="large-facet recall at score 0.2 is 0.44 for the weights retrained on the current "
-    "generator (0.42 before; 0.64 on the generator before one plane per joint): more training "
-    "or a better detector is needed (issue 7)",
-    strict=True,
-)
 def test_finds_large_facets_in_an_unseen_site(tmp_path):
     """granite_steep is not in the training split and seed 21 not in the dataset at all: at
     least half of the truth boxes covering >= 1 % of the frame are found (IoU >= 0.5)."""
