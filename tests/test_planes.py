@@ -9,10 +9,12 @@ from jointmap.params.orientation import axial_angle_deg, dip_dipdir2normal, norm
 from jointmap.params.trace import plane_frame
 from jointmap.segment import PLANE_COLUMNS, SET_COLUMNS, SegmentConfig, segment_cloud
 from jointmap.segment.planes import (
+    contact_edges,
     fit_plane_lsq,
     fit_plane_msac,
     relief_ratio,
     split_at_barriers,
+    touching_pairs,
 )
 
 
@@ -411,3 +413,22 @@ def test_split_at_barriers_direct():
         assert len(np.unique(out[out >= 0])) == parts
         assert len(parent) == parts - 1 and np.all(parent == 0)
         assert np.all(out[on_row] == -1)
+
+
+def test_contact_edges_hand_example():
+    """Five points on a line 1 m apart, labels 0 0 1 -1 2, 2-NN (self first): edges join
+    different labels within the radius, unlabelled points and far neighbours drop out;
+    edges follow the k-NN lists (4 -> 2 exists, 2 -> 4 does not: 4 is not among 2's two
+    nearest); chunking does not change the result."""
+    x = np.c_[np.arange(5.0), np.zeros(5), np.zeros(5)]
+    from scipy.spatial import cKDTree
+
+    d, i = cKDTree(x).query(x, k=3)
+    lab = np.array([0, 0, 1, -1, 2])
+    ei, ej = contact_edges(lab, i, d, radius_m=1.0)
+    got = sorted(zip(ei.tolist(), ej.tolist(), strict=True))
+    assert got == [(1, 2), (2, 1)]  # 0-2 and 4-2 are 2 m apart, 3 is unlabelled
+    ei2, ej2 = contact_edges(lab, i, d, radius_m=2.0, chunk=2)
+    assert sorted(zip(ei2.tolist(), ej2.tolist(), strict=True)) == [(0, 2), (1, 2), (2, 1), (4, 2)]
+    assert touching_pairs(lab, ei2, ej2).tolist() == [[0, 1], [1, 2]]
+    assert touching_pairs(lab, ei[:0], ej[:0]).shape == (0, 2)

@@ -63,15 +63,16 @@ from jointmap.params.trace import (
 )
 from jointmap.segment.normals import local_geometry, median_spacing_m, voxel_downsample
 from jointmap.segment.planes import (
-    adjacent_pairs,
     cloud_noise_m,
     connected_exposures,
+    contact_edges,
     fit_plane_lsq,
     fit_plane_msac,
     grow_labels,
     moments_fit,
     relief_ratio,
     split_at_barriers,
+    touching_pairs,
 )
 from jointmap.segment.sets import find_sets, refine_sets
 
@@ -472,22 +473,10 @@ class _WavyContinuation:
     ``sigma_w``) at most ``max_ratio`` (a curved sheet fails it).
     """
 
-    def __init__(self, w, wl, n_pl, geo, r_conn, sigma_w, *, max_ratio):
+    def __init__(self, w, wl, n_pl, edges, r_conn, sigma_w, *, max_ratio):
         self.w, self.near_m = w, 4.0 * r_conn
         self.sigma_w, self.max_ratio = sigma_w, max_ratio
-        # contact edges (i, j): neighbours within r_conn with different labels, in chunks
-        parts = []
-        for c in range(0, len(w), 200_000):
-            nb = geo.knn_idx[c : c + 200_000, 1:]
-            la = wl[c : c + 200_000, None]
-            lb = wl[nb]
-            ok = (
-                (la >= 0) & (lb >= 0) & (la != lb) & (geo.knn_dist_m[c : c + 200_000, 1:] <= r_conn)
-            )
-            r, k = np.nonzero(ok)
-            parts.append((r + c, nb[r, k]))
-        ei = np.concatenate([q[0] for q in parts])
-        ej = np.concatenate([q[1] for q in parts])
+        ei, ej = edges  # contact edges: neighbours within r_conn with different labels
         la, lb = wl[ei], wl[ej]
         key = np.minimum(la, lb) * n_pl + np.maximum(la, lb)
         o = np.argsort(key, kind="stable")
@@ -957,12 +946,13 @@ def segment_cloud(
     # ---- merge touching coplanar exposures --------------------------------------------
     n_pl = len(pn)
     pn, pd_, cen, rms, cntp = moments_fit(w, wl, n_pl)
-    pairs = adjacent_pairs(wl, geo.knn_idx, geo.knn_dist_m, radius_m=r_conn)
+    edges = contact_edges(wl, geo.knn_idx, geo.knn_dist_m, radius_m=r_conn)
+    pairs = touching_pairs(wl, *edges)
     uf = _UnionFind(n_pl)
     cos_m = np.cos(np.radians(cfg.merge_angle_deg))
     n_merged = n_wavy = 0
     wavy = (
-        _WavyContinuation(w, wl, n_pl, geo, r_conn, sigma_w, max_ratio=cfg.plane_max_relief_ratio)
+        _WavyContinuation(w, wl, n_pl, edges, r_conn, sigma_w, max_ratio=cfg.plane_max_relief_ratio)
         if cfg.plane_max_relief_ratio > 0 and len(pairs)
         else None
     )

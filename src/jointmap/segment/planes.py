@@ -22,7 +22,8 @@ __all__ = [
     "fit_plane_msac",
     "connected_exposures",
     "grow_labels",
-    "adjacent_pairs",
+    "contact_edges",
+    "touching_pairs",
     "moments_fit",
     "relief_ratio",
     "cloud_noise_m",
@@ -296,22 +297,42 @@ def grow_labels(
     return lab
 
 
-def adjacent_pairs(
-    label: np.ndarray, knn_idx: np.ndarray, knn_dist_m: np.ndarray, *, radius_m: float
-) -> np.ndarray:
-    """Unique pairs (a, b), a < b, of labels that touch through a neighbour edge.
+def contact_edges(
+    label: np.ndarray,
+    knn_idx: np.ndarray,
+    knn_dist_m: np.ndarray,
+    *,
+    radius_m: float,
+    chunk: int = 200_000,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Neighbour edges (i, j) within ``radius_m`` between points of two different labels
+    (-1 ignored), in row-major k-NN order; computed in chunks of ``chunk`` points.
 
     Returns
     -------
-    (E, 2) int64 ndarray
+    (ei, ej) : two (E,) int64 ndarrays of point indices
     """
-    la = np.repeat(label, knn_idx.shape[1] - 1)
-    lb = label[knn_idx[:, 1:]].ravel()
-    ok = (la >= 0) & (lb >= 0) & (la != lb) & (knn_dist_m[:, 1:].ravel() <= radius_m)
-    if not ok.any():
+    ei, ej = [], []
+    for c in range(0, len(label), chunk):
+        nb = knn_idx[c : c + chunk, 1:]
+        la = label[c : c + chunk, None]
+        lb = label[nb]
+        ok = (la >= 0) & (lb >= 0) & (la != lb) & (knn_dist_m[c : c + chunk, 1:] <= radius_m)
+        r, k = np.nonzero(ok)
+        ei.append(r + c)
+        ej.append(nb[r, k])
+    if not ei:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(ei).astype(np.int64), np.concatenate(ej).astype(np.int64)
+
+
+def touching_pairs(label: np.ndarray, ei: np.ndarray, ej: np.ndarray) -> np.ndarray:
+    """Unique label pairs (a, b), a < b, of the contact edges ``(ei, ej)``
+    (:func:`contact_edges`); (E, 2) int64 ndarray."""
+    if len(ei) == 0:
         return np.empty((0, 2), np.int64)
-    a, b = la[ok], lb[ok]
-    p = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)
+    a, b = label[ei], label[ej]
+    p = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1).astype(np.int64)
     return np.unique(p, axis=0)
 
 
