@@ -528,7 +528,7 @@ properties:
         type: number
         exclusiveMinimum: 0
         maximum: 90
-        default: 12.0
+        default: 10.0
         description: normal agreement for a plane's band (deg)
       plane_kde_cone_deg:
         type: number

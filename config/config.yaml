@@ -125,7 +125,7 @@ segment:
   peak_separation_deg: 12.0      # two set peaks closer than this are one set (deg)
   min_set_share: 0.02            # a set needs at least this share of planar points
   assign_max_deg: 20.0           # a normal farther than this from every set mean is unset
-  plane_normal_max_deg: 12.0     # points whose normal is farther than this from a plane do not
+  plane_normal_max_deg: 10.0     # points whose normal is farther than this from a plane do not
                                  #   shape its residual band
   max_sets: 12                   # most sets reported
   unset_planes: true             # also form planes from planar points of no set (random joints)

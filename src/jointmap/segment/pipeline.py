@@ -145,7 +145,9 @@ class SegmentConfig:
     plane_normal_max_deg : float
         A working point joins a plane only if its local normal is within this angle of the
         plane's normal (fit and growth); neighbouring facets of one set that differ by
-        more stay apart.
+        more stay apart. Default 10, the exposure graph's ``edge_angle_deg`` (9-12 give
+        recall 0.867-0.879 and precision 0.887-0.899 on the 9-site benchmark, 10: 0.876 /
+        0.899 against 0.867 / 0.897 at the earlier 12).
     unset_planes : bool
         Keep planes whose normal is near no set mean (random joints), set_id -1.
     plane_kde_cone_deg, plane_peak_separation_deg, plane_min_set_share : float
@@ -250,7 +252,7 @@ class SegmentConfig:
     peak_separation_deg: float = 12.0
     min_set_share: float = 0.02
     assign_max_deg: float = 20.0
-    plane_normal_max_deg: float = 12.0
+    plane_normal_max_deg: float = 10.0
     max_sets: int = 12
     unset_planes: bool = True
     plane_kde_cone_deg: float = 9.0
