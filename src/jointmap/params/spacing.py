@@ -16,7 +16,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: Angle (deg) by which two exposures of one joint may differ whatever their fits' tilt
+#: uncertainty: the tilt of an exposure against its joint's mean plane comes from the
+#: joint's first-order waviness and gentle curvature on the scale of metres (ISRM 1978:
+#: waviness angle i), which a plane fit over one exposure cannot see in its own residuals.
+#: 5 deg: the exposures of one joint on the nine benchmark sites differ by 0.6 deg
+#: (median) and 3.3 deg (90th percentile) while two joints of a set within the coplanarity
+#: tolerance differ by 5.2 deg and more; see :func:`joint_groups`.
+JOINT_WAVINESS_DEG = 5.0
+
 __all__ = [
+    "JOINT_WAVINESS_DEG",
     "set_positions_m",
     "set_spacing_m",
     "reference_point_m",
@@ -146,17 +156,22 @@ def joint_groups(
     min_offset_m: float = 0.0,
     max_angle_deg: float = 8.0,
     n_sigma: float = 3.0,
+    min_angle_deg: float = 0.0,
 ) -> np.ndarray:
     """Group the planes of one set into joints: coplanar exposures of one discontinuity.
 
     Two planes a, b are one joint when (i) their normals differ by at most
-    ``n_sigma * sqrt(s_a^2 + s_b^2)`` (capped at ``max_angle_deg``), with s the tilt
-    uncertainty of each fit from its residual RMS r and extent L, s = sqrt(12) r / L
-    (eq. 1), and (ii) they are coplanar: |n_ab . (c_b - c_a)| <= max(``min_offset_m``,
+    ``n_sigma * sqrt(s_a^2 + s_b^2)``, raised to at least ``min_angle_deg`` (the
+    waviness allowance, :data:`JOINT_WAVINESS_DEG`) and capped at ``max_angle_deg``, with
+    s the tilt uncertainty of each fit from its residual RMS r and extent L,
+    s = sqrt(12) r / L (eq. 1), and (ii) they are coplanar:
+    |n_ab . (c_b - c_a)| <= max(``min_offset_m``,
     ``n_sigma`` sqrt(r_a^2 + r_b^2 + |c_b - c_a|^2 (s_a^2 + s_b^2) / 4)) (eq. 2), n_ab the
     mean of the two normals: the fit RMS (noise, roughness, waviness) plus the tilt error
-    extrapolated over the distance between the exposures. All tolerances follow from the
-    planes' own fit statistics. The relation is closed transitively (single linkage), so
+    extrapolated over the distance between the exposures. The tolerances follow from the
+    planes' own fit statistics, but for the waviness allowance: the fits' tilt
+    uncertainty misses how much the exposures of one wavy, gently curved joint differ
+    (:data:`JOINT_WAVINESS_DEG`). The relation is closed transitively (single linkage), so
     pieces of one joint separated by other blocks or persistence gaps count once, as a
     geologist counts joints along a scanline.
 
@@ -167,6 +182,10 @@ def joint_groups(
         Fit residual RMS of each plane, metres.
     extent_m : (P,) ndarray
         Extent of each exposure (trace length, metres; sqrt(area) is a fair substitute).
+    min_angle_deg : float
+        Smallest angle tolerance (default 0: the fits' tilt uncertainty alone, as the set
+        finder's pole weights use it; :func:`normal_set_spacing` passes
+        :data:`JOINT_WAVINESS_DEG`).
 
     Returns
     -------
@@ -186,7 +205,8 @@ def joint_groups(
     s2 = s[:, None] ** 2 + s[None, :] ** 2
     dots = n @ n.T
     ang = np.arccos(np.clip(np.abs(dots), 0.0, 1.0))
-    ang_ok = ang <= np.minimum(n_sigma * np.sqrt(s2), np.radians(max_angle_deg))
+    ang_tol = np.maximum(n_sigma * np.sqrt(s2), np.radians(min_angle_deg))
+    ang_ok = ang <= np.minimum(ang_tol, np.radians(max_angle_deg))
     sgn = np.where(dots < 0, -1.0, 1.0)
     nab = n[:, None, :] + sgn[:, :, None] * n[None, :, :]
     nab /= np.maximum(np.linalg.norm(nab, axis=2, keepdims=True), 1e-12)
@@ -222,10 +242,12 @@ def normal_set_spacing(
     min_offset_m: float = 0.0,
     max_angle_deg: float = 8.0,
     n_sigma: float = 3.0,
+    min_angle_deg: float = JOINT_WAVINESS_DEG,
 ) -> SetSpacing:
     """ISRM (1978) normal set spacing of one set from its planes.
 
-    The set's planes are grouped into joints by coplanarity (:func:`joint_groups`); each
+    The set's planes are grouped into joints by coplanarity (:func:`joint_groups`, with
+    the waviness allowance ``min_angle_deg`` between exposures of one joint); each
     joint crosses the scanline through the site's reference point x0 parallel to the set
     mean normal m at t = n . (c - x0) / (n . m) (:func:`scanline_positions_m`), averaged
     over the joint's planes with inverse-variance weights 1 / (r^2 + |c - x0|^2 s^2)
@@ -270,6 +292,7 @@ def normal_set_spacing(
         min_offset_m=min_offset_m,
         max_angle_deg=max_angle_deg,
         n_sigma=n_sigma,
+        min_angle_deg=min_angle_deg,
     )
     t = scanline_positions_m(c, normals, set_normal, ref_point_m)
     s = _tilt_sigma_rad(r, extent_m)

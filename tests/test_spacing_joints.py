@@ -1,0 +1,67 @@
+"""Joints for the normal set spacing: exposures of one wavy joint count once."""
+
+import numpy as np
+import pytest
+
+from jointmap.params.spacing import JOINT_WAVINESS_DEG, joint_groups, normal_set_spacing
+
+
+def _tilted_pair(half_angle_deg: float):
+    """Two exposures of one bent horizontal joint, 12 m apart: centroids (-6, 0, 0) and
+    (6, 0, 0), normals tilted by -/+ ``half_angle_deg`` about y (the tangents of a surface
+    bending down on both sides), so the chord lies in their bisector plane (offset 0)."""
+    a = np.radians(half_angle_deg)
+    c = np.array([[-6.0, 0, 0], [6.0, 0, 0]])
+    n = np.array([[-np.sin(a), 0, np.cos(a)], [np.sin(a), 0, np.cos(a)]])
+    return c, n
+
+
+# fit RMS 5 mm over 10 m: tilt uncertainty s = sqrt(12) 0.005 / 10 = 0.00173 rad, so the
+# fits alone allow 3 sqrt(2) s = 0.42 deg between two exposures
+RMS, EXT = 0.005, 10.0
+
+
+def test_joint_groups_waviness_allowance():
+    assert JOINT_WAVINESS_DEG == 5.0
+    r, e = np.full(2, RMS), np.full(2, EXT)
+    # 2 deg apart (coplanar: offset 0): one joint with the 5 deg allowance, two without
+    c, n = _tilted_pair(1.0)
+    assert len(set(joint_groups(c, n, r, e, min_angle_deg=5.0).tolist())) == 1
+    assert len(set(joint_groups(c, n, r, e).tolist())) == 2  # default: fits only
+    # 4 deg apart: one joint; 6 deg apart: two (beyond the allowance)
+    c, n = _tilted_pair(2.0)
+    assert len(set(joint_groups(c, n, r, e, min_angle_deg=5.0).tolist())) == 1
+    c, n = _tilted_pair(3.0)
+    assert len(set(joint_groups(c, n, r, e, min_angle_deg=5.0).tolist())) == 2
+    # the cap max_angle_deg still bounds the allowance: 4 deg apart, cap 3 deg -> two
+    c, n = _tilted_pair(2.0)
+    lab = joint_groups(c, n, r, e, min_angle_deg=5.0, max_angle_deg=3.0)
+    assert len(set(lab.tolist())) == 2
+    # the allowance does not link parallel joints 0.3 m apart (coplanarity still holds)
+    c2 = np.array([[-6.0, 0, 0], [6.0, 0, 0.3]])
+    n2 = np.array([[0, 0, 1.0]] * 2)
+    assert len(set(joint_groups(c2, n2, r, e, min_angle_deg=5.0).tolist())) == 2
+
+
+def test_normal_set_spacing_counts_a_bent_joint_once():
+    # joint 1: the 2-deg pair; both planes cross the z axis (scanline through x0 = 0 along
+    # m = +z) at t = 6 sin 1 / cos 1 = 6 tan 1 deg = 0.104731 m, so its position is that
+    # whatever the weights. Joints 2 and 3: horizontal planes at z = 1.5 and 3.9.
+    # Positions 6 tan 1, 1.5, 3.9 -> gaps 1.5 - 6 tan 1 = 1.395269 and 2.4:
+    # mean (3.9 - 6 tan 1) / 2 = 1.897635, std |2.4 - 1.395269| / sqrt(2)
+    c, n = _tilted_pair(1.0)
+    c = np.vstack([c, [[0, 0, 1.5], [0, 0, 3.9]]])
+    n = np.vstack([n, [[0, 0, 1.0], [0, 0, 1.0]]])
+    r, e = np.full(4, RMS), np.full(4, EXT)
+    t1 = 6 * np.tan(np.radians(1.0))
+    res = normal_set_spacing(c, n, r, e, np.array([0, 0, 1.0]), np.zeros(3))
+    assert res.n_joints == 3 and res.n_gaps == 2
+    np.testing.assert_allclose(res.positions_m, [t1, 1.5, 3.9], rtol=1e-12)
+    assert res.mean_m == pytest.approx((3.9 - t1) / 2, rel=1e-12)
+    assert res.std_m == pytest.approx(abs(2.4 - (1.5 - t1)) / np.sqrt(2), rel=1e-9)
+    assert res.frequency_per_m == pytest.approx(2 / (3.9 - t1), rel=1e-12)
+    # without the allowance the two exposures are two joints at the same position: a
+    # zero gap, 3 gaps over the same range, mean (3.9 - t1) / 3 (the double count)
+    res0 = normal_set_spacing(c, n, r, e, np.array([0, 0, 1.0]), np.zeros(3), min_angle_deg=0)
+    assert res0.n_joints == 4
+    assert res0.mean_m == pytest.approx((3.9 - t1) / 3, rel=1e-12)
