@@ -1225,7 +1225,10 @@ def plane_set_spacing(
     site's reference point x0 = the point-weighted centroid of *all* planes of the table
     (:func:`jointmap.params.spacing.reference_point_m`); joints are coplanar planes within
     tolerances from each plane's fit RMS and extent (trace length, else sqrt(area)),
-    ``min_gap_m`` the smallest offset tolerance and ``joint_angle_deg`` the largest angle.
+    ``min_gap_m`` the smallest offset tolerance and ``joint_angle_deg`` the largest angle;
+    exposures of one joint may differ by the waviness allowance
+    (:data:`jointmap.params.spacing.JOINT_WAVINESS_DEG`) whatever their fits' tilt
+    uncertainty.
     """
     allc = planes[["centroid_x", "centroid_y", "centroid_z"]].to_numpy(float)
     x0 = reference_point_m(allc, planes["n_points"].to_numpy(float))
