@@ -293,8 +293,11 @@ def test_nonplanar_rock_patch_left_unassigned_plane_kept(seed):
     rock = _rock(rng, 70, 250, (4, 0, 0), (2.0, 1.5), 0.03, (0.8, 1.3, 2.0))
     xyz = np.concatenate([plane, rock]) + UTM
     lab = np.r_[np.zeros(len(plane), int), -np.ones(len(rock), int)]
-    off = segment_cloud(xyz, config=SegmentConfig(plane_max_relief_ratio=0))
-    on = segment_cloud(xyz)
+    # a loose normal agreement (12 deg), so that the rock patch forms one plane
+    off = segment_cloud(
+        xyz, config=SegmentConfig(plane_max_relief_ratio=0, plane_normal_max_deg=12)
+    )
+    on = segment_cloud(xyz, config=SegmentConfig(plane_normal_max_deg=12))
     # without the test the rock is segmented as a (very wavy) plane
     ids = off.plane_id[lab < 0]
     assert np.bincount(ids[ids >= 0]).max() > 0.8 * len(rock)
