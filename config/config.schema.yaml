@@ -484,6 +484,12 @@ properties:
         maximum: 45
         default: 8.0
         description: merge angle (deg)
+      curved_merge_max_deg:
+        type: number
+        minimum: 0
+        maximum: 45
+        default: 20.0
+        description: largest angle (deg) between touching pieces of one curved joint merged (0 = off)
       split_at_crossings:
         type: boolean
         default: true

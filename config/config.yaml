@@ -145,6 +145,8 @@ segment:
   band_sigma: 3.0                # membership band = band_sigma x robust residual sigma
   band_max_spacings: 10.0        # upper bound of that band / s
   merge_angle_deg: 8.0           # touching coplanar exposures closer than this are merged
+  curved_merge_max_deg: 20.0     # touching pieces of one curved joint (smooth bend, no kink) up to
+                                 #   this far apart are merged too (0: off)
   split_at_crossings: true       # split planes into the exposures a crossing surface separates
   merge_distance_m: null         # coplanarity tolerance (m); null: max(3 sigma, 2 s)
   min_plane_points: 200          # planes with fewer points are dropped

@@ -187,6 +187,14 @@ class SegmentConfig:
         Upper bound of the band / s.
     merge_angle_deg : float
         Touching exposures closer than this in orientation are merged if coplanar.
+    curved_merge_max_deg : float
+        Touching exposures whose normals differ by more than ``merge_angle_deg`` but at
+        most this are merged when they are one curved joint: a continuous contact that
+        bends smoothly (no kink, :meth:`_WavyContinuation._sharp` with ``curved``) and a
+        union that passes the ``plane_max_relief_ratio`` test. Default 20, the smallest
+        separation of two plane-pole sets (``plane_peak_separation_deg``): a curved
+        sheet's pieces further apart could be two sets. 0 (or at most
+        ``merge_angle_deg``) disables.
     split_at_crossings : bool
         After merging, split a plane into the exposures that points of other surfaces
         (a crossing joint's trace strip, a step) separate
@@ -269,6 +277,7 @@ class SegmentConfig:
     band_sigma: float = 3.0
     band_max_spacings: float = 10.0
     merge_angle_deg: float = 8.0
+    curved_merge_max_deg: float = 20.0
     split_at_crossings: bool = True
     merge_distance_m: float | None = None
     min_plane_points: int = 200
@@ -328,6 +337,10 @@ class SegmentConfig:
             raise ValueError(
                 "SegmentConfig.plane_max_relief_ratio must be >= 0, got "
                 f"{self.plane_max_relief_ratio}"
+            )
+        if not self.curved_merge_max_deg >= 0:
+            raise ValueError(
+                f"SegmentConfig.curved_merge_max_deg must be >= 0, got {self.curved_merge_max_deg}"
             )
         if self.min_plane_points < 3:
             raise ValueError(
@@ -470,7 +483,16 @@ class _WavyContinuation:
     step between parallel joints), smooth (no kink where two joints meet, :meth:`_sharp`)
     and whose union of the current merge groups stays planar: noise-corrected relief /
     extent (as :func:`jointmap.segment.planes.relief_ratio`, working-set noise
-    ``sigma_w``) at most ``max_ratio`` (a curved sheet fails it).
+    ``sigma_w``) at most ``max_ratio``.
+
+    With ``curved`` (pieces beyond the coplanar gate, ``curved_merge_max_deg``) the kink
+    test is stricter and the relief test is kept: a cylindrical sheet of radius R bent
+    over a length L has sagitta L^2 / (8 R) and a relief RMS of about L^2 / (27 R) about
+    its plane, so the union passes while L / R <= 27 ``max_ratio`` E / L, E its extent
+    (E = L / sqrt(3) when the bend is its long side: L / R <= 0.23 at 0.015, a 13 deg arc;
+    a sheet elongated along its axis, as a curved joint's trace, may bend further). A
+    union that fails it would be dropped whole by the non-planar test of
+    :func:`segment_cloud`; its pieces are kept instead.
     """
 
     def __init__(self, w, wl, n_pl, edges, r_conn, sigma_w, *, max_ratio):
@@ -488,27 +510,57 @@ class _WavyContinuation:
         self.ends = np.searchsorted(ls, np.arange(n_pl), side="right")
         self.groups: dict[int, list[int]] = {}
 
-    def _sharp(self, idx, a, b, na, nb, nm) -> bool:
-        """Kink test: least-squares planes of each side's points within ``4 r_conn`` of the
-        contact keep more than half the two planes' angle (beyond twice their standard
-        errors), as where two joints meet; a wavy surface bends smoothly, so both sides are
-        tangent to one surface at the contact."""
+    def _contact_fits(self, idx, a, b):
+        """Least-squares planes of each side's points within ``4 r_conn`` of the contact
+        points ``idx``: (normals, centroids, summed squared standard error of the angle)
+        or None when a side has too few points."""
         tree = cKDTree(self.w[np.unique(idx)])
-        fits, se2 = [], 0.0
+        fits, cens, se2 = [], [], 0.0
         for lb in (a, b):
             pts = self.order[self.starts[lb] : self.ends[lb]]
             d, _ = tree.query(self.w[pts], distance_upper_bound=self.near_m)
             q = self.w[pts[np.isfinite(d)]]
             if len(q) < 10:
-                return False
+                return None
             ev, vec = np.linalg.eigh(np.cov(q.T, bias=True))
             if not ev[1] > 0:
-                return False
+                return None
             fits.append(vec[:, 0])
+            cens.append(q.mean(axis=0))
             se2 += self.sigma_w**2 / (ev[1] * len(q))
+        return fits, cens, se2
+
+    def _sharp(self, idx, a, b, na, nb, nm, *, curved=False) -> bool:
+        """Kink test: least-squares planes of each side's points within ``4 r_conn`` of the
+        contact keep more than half the two planes' angle (beyond twice their standard
+        errors), as where two joints meet; a wavy surface bends smoothly, so both sides are
+        tangent to one surface at the contact.
+
+        ``curved``: stricter, for pairs beyond the coplanar gate. A surface bending with
+        one curvature turns by an angle proportional to the distance along the bend
+        (the in-plane direction normal to the axis ``na x nb``), so the contact planes keep
+        the share d / D of the pieces' angle, d and D the distances along the bend of the
+        two contact strips' and of the two pieces' centroids; at a kink the share is 1. The
+        pair is sharp when the share exceeds their geometric mean sqrt(d / D) (the midpoint
+        of the two models on a log scale), and at most 1 / 2 as above.
+        """
+        got = self._contact_fits(idx, a, b)
+        if got is None:
+            return curved
+        fits, cens, se2 = got
         loc = np.arccos(min(abs(float(fits[0] @ fits[1])), 1.0))
         glob = np.arccos(min(abs(float(na @ nb)), 1.0))
-        return bool(loc > 0.5 * glob + 2.0 * np.sqrt(se2))
+        share = 0.5
+        if curved:
+            t = np.cross(nm, np.cross(na, nb if na @ nb >= 0 else -nb))
+            if not np.linalg.norm(t) > 0:
+                return True
+            t /= np.linalg.norm(t)
+            pc = [self.w[self.order[self.starts[i] : self.ends[i]]].mean(axis=0) for i in (a, b)]
+            big_d = abs(float((pc[1] - pc[0]) @ t))
+            small_d = abs(float((cens[1] - cens[0]) @ t))
+            share = min(share, np.sqrt(small_d / big_d)) if big_d > 0 else share
+        return bool(loc > share * glob + 2.0 * np.sqrt(se2))
 
     def join(self, ra: int, rb: int) -> None:
         """Record the union of merge groups ``ra`` and ``rb`` (roots; the new root is the
@@ -521,7 +573,7 @@ class _WavyContinuation:
         idx = np.concatenate([self.order[self.starts[i] : self.ends[i]] for i in labs])
         return idx[:: max(1, len(idx) // 20000)]
 
-    def accept(self, a, b, na, nb, offset, uf) -> bool:
+    def accept(self, a, b, na, nb, offset, uf, *, curved=False) -> bool:
         k = a * self.n_pl + b
         s, e = np.searchsorted(self.key, k), np.searchsorted(self.key, k, side="right")
         if e - s < 3:
@@ -531,7 +583,8 @@ class _WavyContinuation:
         step = np.abs((self.w[self.ej[s:e]] - self.w[self.ei[s:e]]) @ nm)
         if np.median(step) > offset:
             return False
-        if self._sharp(np.concatenate([self.ei[s:e], self.ej[s:e]]), a, b, na, nb, nm):
+        idx = np.concatenate([self.ei[s:e], self.ej[s:e]])
+        if self._sharp(idx, a, b, na, nb, nm, curved=curved):
             return False
         q = self.w[np.concatenate([self._members(uf.find(a)), self._members(uf.find(b))])]
         ev = np.linalg.eigvalsh(np.cov(q.T, bias=True))
@@ -985,7 +1038,25 @@ def segment_cloud(
                 wavy.join(uf.find(int(a)), uf.find(int(b)))
             uf.union(int(a), int(b))
             n_merged += 1
+    cos_c = np.cos(np.radians(cfg.curved_merge_max_deg))
+    n_curved = 0
+    if wavy is not None and cfg.curved_merge_max_deg > cfg.merge_angle_deg:
+        # a curved joint's touching pieces, beyond the coplanar gate: after all coplanar
+        # merges, so that each test sees the whole groups
+        for a, b in pairs:
+            a, b = int(a), int(b)
+            if not (np.isfinite(pn[a, 0]) and np.isfinite(pn[b, 0])):
+                continue
+            c = abs(pn[a] @ pn[b])
+            if not cos_c <= c < cos_m or uf.find(a) == uf.find(b):
+                continue
+            if wavy.accept(a, b, pn[a], pn[b], offset, uf, curved=True):
+                wavy.join(uf.find(a), uf.find(b))
+                uf.union(a, b)
+                n_merged += 1
+                n_curved += 1
     flags["n_merged_wavy"] = n_wavy
+    flags["n_merged_curved"] = n_curved
     root = np.array([uf.find(i) for i in range(n_pl)])
     _, remap = np.unique(root, return_inverse=True)
     remap = remap.ravel()
