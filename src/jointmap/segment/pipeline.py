@@ -194,7 +194,7 @@ class SegmentConfig:
         union that passes the ``plane_max_relief_ratio`` test. Default 20, the smallest
         separation of two plane-pole sets (``plane_peak_separation_deg``): a curved
         sheet's pieces further apart could be two sets. 0 (or at most
-        ``merge_angle_deg``) disables.
+        ``merge_angle_deg``) disables; so does ``plane_max_relief_ratio`` 0.
     split_at_crossings : bool
         After merging, split a plane into the exposures that points of other surfaces
         (a crossing joint's trace strip, a step) separate
