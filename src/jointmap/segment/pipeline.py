@@ -18,7 +18,9 @@ Method (improving on Liu et al. 2026, Sec. 2.3.2):
    least squares on the points inside a band that adapts to the plane's own scatter,
    counting only points whose local normal is within ``plane_normal_max_deg``); the
    inliers of each plane are split into connected exposures (one plane per exposure);
-   region growth into edge points, merging of touching coplanar exposures, splitting of
+   region growth into edge points, merging of touching coplanar exposures (and of
+   touching pieces of one wavy or curved joint: continuous, no kink, the union still
+   planar for its extent; ``curved_merge_max_deg``), splitting of
    a plane into the exposures that a crossing surface separates, carry-back to
    all points by a plane distance test; fragments under ``min_plane_points`` and the
    scanned ground (near-horizontal planes at the cloud's base) and non-planar patches
