@@ -528,18 +528,31 @@ def split_at_barriers(
     if len(bidx) == 0:
         return lab, np.zeros(0, np.int64)
     tree = cKDTree(xyz_m[bidx])
+    is_barrier = np.zeros(m, bool)
+    is_barrier[bidx] = True
     rows, cols = [], []
     kk = knn_idx.shape[1]
     chunk = 262144
     for s in range(0, m, chunk):
         e = min(s + chunk, m)
+        nb = knn_idx[s:e, 1:kk]
+        # a foreign point in the Gabriel ball of (i, j) lies within |i - j| <= radius of
+        # i: only points with a foreign neighbour that close (or whose k-NN list ends
+        # before the radius) can have a cut edge, so the others skip the ball query
+        near_foreign = (
+            is_barrier[nb] & (lab[nb] != lab[s:e, None]) & (knn_dist_m[s:e, 1:kk] <= radius_m)
+        )
+        border = near_foreign.any(axis=1) | (knn_dist_m[s:e, kk - 1] < radius_m)
         i = np.repeat(np.arange(s, e), kk - 1)
-        j = knn_idx[s:e, 1:kk].ravel().astype(np.int64)
+        j = nb.ravel().astype(np.int64)
         dd = knn_dist_m[s:e, 1:kk].ravel()
         ok = (lab[i] >= 0) & (lab[i] == lab[j]) & (dd <= radius_m)
-        i, j, dd = i[ok], j[ok], dd[ok]
+        test = ok & np.repeat(border, kk - 1)
+        rows.append(i[ok & ~test])
+        cols.append(j[ok & ~test])
+        i, j, dd = i[test], j[test], dd[test]
         mid = 0.5 * (xyz_m[i] + xyz_m[j])
-        dq, iq = tree.query(mid, k=4, distance_upper_bound=0.5 * radius_m)
+        dq, iq = tree.query(mid, k=4, distance_upper_bound=0.5 * radius_m, workers=-1)
         hit = np.isfinite(dq) & (dq < 0.5 * dd[:, None] * (1.0 - 1e-6))
         iq = np.where(hit, iq, 0)
         foreign = hit & (lab[bidx[iq]] != lab[i][:, None])
