@@ -577,6 +577,27 @@ properties:
         maximum: 90
         default: 30.0
         description: largest plane-to-set angle (deg)
+      plane_set_mixture:
+        type: boolean
+        default: true
+        description: sets from a Fisher mixture that merges density modes (BIC)
+      plane_set_kappa_max:
+        type: number
+        exclusiveMinimum: 0
+        default: 60.0
+        description: largest Fisher kappa of a set in the mixture
+      plane_set_background_min:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.01
+        description: smallest random-joint share in the mixture
+      plane_set_background_max:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.05
+        description: largest random-joint share in the mixture
       max_planes_per_exposure:
         type: integer
         minimum: 1

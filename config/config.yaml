@@ -135,7 +135,11 @@ segment:
   plane_pole_weight: uniform     # plane pole weight: uniform (1 per plane) or sqrt (of points)
   plane_min_peak_share: 0.02     # a pole-density peak seeds a set above this share in its cone
   plane_min_set_planes: 3        # fewest planes a set may have
-  plane_assign_max_deg: 30.0     # a plane farther than this from every set mean is unset (-1)
+  plane_assign_max_deg: 30.0     # a plane within this of its set's mean is never unset (-1)
+  plane_set_mixture: true        # sets: Fisher mixture (own kappa per set) merging density modes
+  plane_set_kappa_max: 60.0      # tightest kappa a set may claim (dispersion floor ~7 deg)
+  plane_set_background_min: 0.01 # bounds of the random-joint (uniform) share in the mixture
+  plane_set_background_max: 0.05
   max_planes_per_exposure: 10000 # most planes extracted from one connected exposure
   edge_angle_deg: 10.0           # largest normal angle between connected neighbours (deg)
   connect_spacings: 2.5          # longest neighbour-graph edge / working voxel edge

@@ -1,11 +1,23 @@
 """Set detection on the sphere and Fisher statistics."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from jointmap.params.fisher import fisher_stats
 from jointmap.params.orientation import axial_angle_deg, dip_dipdir2normal
-from jointmap.segment.sets import assign_sets, find_sets, refine_sets
+from jointmap.segment.pipeline import SegmentConfig, plane_level_sets
+from jointmap.segment.sets import (
+    _kappa_from_rbar,
+    _log_axial_fisher,
+    assign_sets,
+    find_sets,
+    fit_set_mixture,
+    merge_set_mixture,
+    mixture_labels,
+    refine_sets,
+)
 
 
 def _scatter(rng, n, dip, dd, sd_deg):
@@ -184,3 +196,129 @@ def test_refine_sets_moves_mean_to_its_members_and_picks_up_the_far_side():
     _, mw = refine_sets(v, start, assign_max_deg=25, weights=wt)
     mc = np.linalg.eigh(core.T @ core)[1][:, -1]
     assert axial_angle_deg(mw[0], mc)[0] < 1e-6
+
+
+def _fisher(rng, n, dip, dd, kappa):
+    """n upward unit vectors drawn from a Fisher distribution (exact inversion of the
+    cosine's distribution: P(cos > w) = (e^k - e^(k w)) / (e^k - e^-k))."""
+    mu = dip_dipdir2normal(dip, dd)[0]
+    u = rng.random(n)
+    w = 1.0 + np.log(u + (1.0 - u) * np.exp(-2.0 * kappa)) / kappa
+    phi = rng.random(n) * 2.0 * np.pi
+    s = np.sqrt(np.clip(1.0 - w**2, 0.0, None))
+    e1 = np.cross(mu, [1.0, 0.0, 0.0] if abs(mu[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(mu, e1)
+    x = (s * np.cos(phi))[:, None] * e1 + (s * np.sin(phi))[:, None] * e2 + w[:, None] * mu
+    return np.where(x[:, 2:3] < 0, -x, x)
+
+
+def _seeds(v, w=None):
+    w = np.ones(len(v)) if w is None else w
+    return find_sets(
+        v,
+        kde_cone_deg=9,
+        peak_separation_deg=20,
+        min_set_share=1e-9,
+        assign_max_deg=30,
+        weights=w,
+        min_peak_share=0.02,
+    ).means
+
+
+def test_axial_fisher_density_and_kappa_estimate():
+    # the axial density integrates to 1 over the hemisphere: int_0^1 f(c) 2 pi dc
+    c = np.linspace(0.0, 1.0, 200_001)
+    for k in (0.5, 5.0, 50.0, 500.0):
+        f = np.exp(_log_axial_fisher(c, np.array(k)))
+        assert np.trapezoid(f, c) * 2.0 * np.pi == pytest.approx(1.0, rel=1e-4)
+    # K from the mean resultant length R = coth K - 1 / K (Fisher 1953), within 2 %
+    for k in (3.0, 15.0, 60.0, 300.0):
+        rbar = 1.0 / np.tanh(k) - 1.0 / k
+        assert _kappa_from_rbar(rbar, 0.1, 1e4) == pytest.approx(k, rel=0.02)
+    assert _kappa_from_rbar(1.0, 2.0, 400.0) == 400.0
+    assert _kappa_from_rbar(0.0, 2.0, 400.0) == 2.0
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_mixture_keeps_a_broad_and_a_tight_set_50_deg_apart(seed):
+    # 60 poles of K = 15 (mean angle ~ 18 deg from the mean) and 40 of K = 200, 50 deg
+    # apart: two sets with their own kappa, means within a few degrees of the truth
+    # (s.e. of the broad mean ~ 1 / sqrt(K n) rad = 1.9 deg)
+    rng = np.random.default_rng(seed)
+    v = np.concatenate([_fisher(rng, 60, 80, 140, 15.0), _fisher(rng, 40, 30, 140, 200.0)])
+    mix = merge_set_mixture(v, _seeds(v))
+    assert len(mix.means) == 2
+    for d, k in ((80, 15.0), (30, 200.0)):
+        ang = axial_angle_deg(mix.means, dip_dipdir2normal(d, 140))
+        j = int(np.argmin(ang))
+        assert ang[j] < 6.0
+        assert k / 2.0 < mix.kappa[j] < k * 2.0
+    lab = mixture_labels(v, mix)
+    a = int(np.argmin(axial_angle_deg(mix.means, dip_dipdir2normal(80, 140))))
+    assert (lab[:60] == a).mean() > 0.95 and (lab[60:] == 1 - a).mean() > 0.95
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_mixture_merges_the_modes_of_one_broad_set(seed):
+    # one set of K = 12 (40 poles) forms several density modes in a 9 deg cone; one
+    # Fisher distribution explains them better (BIC) than two or three
+    rng = np.random.default_rng(seed)
+    v = _fisher(rng, 40, 78, 140, 12.0)
+    seeds = _seeds(v)
+    mix = merge_set_mixture(v, seeds)
+    assert len(mix.means) == 1
+    assert axial_angle_deg(mix.means[0], dip_dipdir2normal(78, 140))[0] < 8.0
+    assert (mixture_labels(v, mix) == 0).mean() > 0.95
+
+
+def test_mixture_over_split_seeds_of_a_broad_set_merge():
+    # seeds 24 deg apart on the two flanks of one K = 15 set (as the density modes of a
+    # limestone set J1): merged; seeds on two sets 60 deg apart: kept
+    rng = np.random.default_rng(11)
+    v = _fisher(rng, 50, 75, 140, 15.0)
+    flank = dip_dipdir2normal(np.array([75.0, 75.0]), np.array([128.0, 152.0]))
+    assert axial_angle_deg(flank[0], flank[1])[0] > 20.0
+    assert len(merge_set_mixture(v, flank).means) == 1
+    w = np.concatenate([v, _fisher(rng, 50, 80, 200, 15.0)])
+    two = dip_dipdir2normal(np.array([75.0, 80.0]), np.array([140.0, 200.0]))
+    assert len(merge_set_mixture(w, two).means) == 2
+
+
+def test_mixture_background_takes_random_poles():
+    # a tight set and uniformly random poles: the random poles far from the set are
+    # background (-1), the set's own poles are not
+    rng = np.random.default_rng(4)
+    a = _fisher(rng, 50, 40, 90, 100.0)
+    r = rng.normal(size=(20, 3))
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    v = np.concatenate([a, r])
+    mix = fit_set_mixture(v, dip_dipdir2normal(40.0, 90.0))
+    lab = mixture_labels(np.concatenate([v, np.full((1, 3), np.nan)]), mix)
+    assert np.all(lab[:50] == 0) and lab[-1] == -1
+    far = axial_angle_deg(r, mix.means[0]) > 30.0
+    assert far.sum() >= 10 and np.all(lab[50:-1][far] == -1)
+    assert 0.1 < mix.background < 0.4  # ~ 18 / 70 random poles away from the set
+    # weights: the sample size of the criterion is the joints' count
+    assert fit_set_mixture(v, mix.means, weights=np.full(len(v), 0.5)).n_eff == 35.0
+
+
+def test_plane_level_sets_mixture_keeps_sets_apart_and_assigns_the_broad_tail():
+    # plane poles: a tight bedding set (K 200, 30 planes), a broad steep set (K 15, 25
+    # planes, 2 of them beyond 30 deg of its mean) and 3 random planes 45-60 deg from
+    # both (5 %, the default cap of the background share): two sets, the broad one
+    # whole, the random planes unset. The density modes alone (plane_set_mixture off)
+    # split the broad set into three.
+    rng = np.random.default_rng(8)
+    a = _fisher(rng, 30, 10, 200, 200.0)
+    b = _fisher(rng, 25, 80, 140, 15.0)
+    r = dip_dipdir2normal(np.array([55.0, 60.0, 45.0]), np.array([20.0, 40.0, 60.0]))
+    v = np.concatenate([a, b, r])
+    cfg = SegmentConfig()
+    lab = plane_level_sets(v, np.full(len(v), 1000.0), cfg)
+    assert lab.max() == 1
+    assert np.all(lab[:30] == lab[0]) and np.all(lab[30:55] == lab[30]) and lab[0] != lab[30]
+    assert np.all(lab[55:] == -1)
+    assert (axial_angle_deg(b, dip_dipdir2normal(80, 140)) > 30.0).sum() == 2
+    old = plane_level_sets(v, np.full(len(v), 1000.0), replace(cfg, plane_set_mixture=False))
+    assert len(set(old[30:55].tolist()) - {-1}) == 3

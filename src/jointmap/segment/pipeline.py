@@ -24,8 +24,9 @@ Method (improving on Liu et al. 2026, Sec. 2.3.2):
    scanned ground (near-horizontal planes at the cloud's base) and non-planar patches
    (noise-corrected relief too large for their extent: broken rock) are dropped.
 5. Sets: density peaks of the plane poles (one pole per plane, the coplanar exposures of
-   one joint sharing one unit of weight), planes assigned to the nearest set mean within
-   ``plane_assign_max_deg``, the means refined to their members' axial means.
+   one joint sharing one unit of weight) seed a mixture of axial Fisher distributions
+   (each set its own kappa) and a uniform background; modes of one broad set are merged
+   by the Bayesian information criterion, each plane joins its most probable set.
 6. Parameters per plane and per set (module :mod:`jointmap.params`); set spacing counts
    coplanar planes of a set as one joint, along a scanline through the site's reference
    point (:func:`jointmap.params.spacing.normal_set_spacing`).
@@ -74,7 +75,13 @@ from jointmap.segment.planes import (
     split_at_barriers,
     touching_pairs,
 )
-from jointmap.segment.sets import find_sets, refine_sets
+from jointmap.segment.sets import (
+    find_sets,
+    fit_set_mixture,
+    merge_set_mixture,
+    mixture_labels,
+    refine_sets,
+)
 
 __all__ = ["SegmentConfig", "SegmentResult", "segment_cloud", "PLANE_COLUMNS", "SET_COLUMNS"]
 
@@ -167,7 +174,28 @@ class SegmentConfig:
         Fewest planes a set may have, counting the coplanar exposures of one joint once
         (:func:`joint_pole_weights`).
     plane_assign_max_deg : float
-        A plane belongs to the nearest set mean within this angle, else set_id -1.
+        A plane belongs to the nearest set mean within this angle, else set_id -1; with
+        ``plane_set_mixture`` a plane joins its most probable set, and is unset only where
+        the background is more probable and it lies farther than this from that set's
+        mean (so a broad set keeps its tail beyond this angle).
+    plane_set_mixture : bool
+        Sets from a mixture of axial Fisher distributions, each set with its own mean and
+        kappa, and a uniform background of random joints, fitted by EM from the density
+        modes; pairs of modes are merged while one Fisher distribution explains their
+        union better by the Bayesian information criterion
+        (:func:`jointmap.segment.sets.merge_set_mixture`), the share and plane-count tests
+        applied to the merged sets. False: the density modes are the sets.
+    plane_set_kappa_max : float
+        Largest kappa a set may claim in the mixture (60: an angular standard deviation
+        of ~7 deg per axis, a dispersion floor of waviness and facet orientation error);
+        without it three or four near-coplanar joints of a broad set claim a kappa of
+        several hundred and the criterion splits the broad set (limestone J1 / J2 on the
+        benchmark; 50-80 give identical sets on the 9 benchmark sites, 100 splits J2 of
+        limestone s1 at 2x noise).
+    plane_set_background_min, plane_set_background_max : float
+        Bounds of the background (random-joint) share in the mixture; the cap keeps a
+        sparse broad set (six joints spread over 60 deg of dip direction) from being
+        explained as background.
     max_planes_per_exposure : int
         Most planes extracted one after another (MSAC on the rest) from one connected
         exposure; extraction also stops after three rounds that yield no plane.
@@ -270,6 +298,10 @@ class SegmentConfig:
     plane_min_peak_share: float = 0.02
     plane_min_set_planes: int = 3
     plane_assign_max_deg: float = 30.0
+    plane_set_mixture: bool = True
+    plane_set_kappa_max: float = 60.0
+    plane_set_background_min: float = 0.01
+    plane_set_background_max: float = 0.05
     max_planes_per_exposure: int = 10000
     edge_angle_deg: float = 10.0
     connect_spacings: float = 2.5
@@ -693,10 +725,18 @@ def plane_level_sets(
     *,
     joint_weights: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Sets of planes: density peaks of the plane poles (weights ``cfg.plane_pole_weight``,
-    times ``joint_weights`` where given: :func:`joint_pole_weights`); each plane joins the
-    nearest set within ``plane_assign_max_deg``, the means refined to the weighted axial
-    means of their members (:func:`jointmap.segment.sets.refine_sets`).
+    """Sets of planes from the plane poles (weights ``cfg.plane_pole_weight``, times
+    ``joint_weights`` where given: :func:`joint_pole_weights`).
+
+    With ``cfg.plane_set_mixture`` (default) every density mode
+    (:func:`jointmap.segment.sets.find_sets`) seeds a mixture of axial Fisher
+    distributions with a uniform background; modes are merged by the Bayesian information
+    criterion (:func:`jointmap.segment.sets.merge_set_mixture`), sets under
+    ``plane_min_set_share`` or ``plane_min_set_planes`` dropped and the mixture refitted;
+    each plane joins its most probable set, unset only where the background is more
+    probable and it lies beyond ``plane_assign_max_deg`` of that set's mean. Otherwise
+    each plane joins the nearest mode within ``plane_assign_max_deg``, the means refined to
+    the weighted axial means of their members (:func:`jointmap.segment.sets.refine_sets`).
 
     Returns
     -------
@@ -715,23 +755,62 @@ def plane_level_sets(
     )
     if joint_weights is not None:
         wts = wts * np.asarray(joint_weights, float)[ok]
-    model = find_sets(
+    if not cfg.plane_set_mixture:
+        model = find_sets(
+            normals[ok],
+            kde_cone_deg=cfg.plane_kde_cone_deg,
+            peak_separation_deg=cfg.plane_peak_separation_deg,
+            min_set_share=cfg.plane_min_set_share,
+            assign_max_deg=cfg.plane_assign_max_deg,
+            max_sets=cfg.max_sets,
+            rng=cfg.seed,
+            weights=wts,
+            min_peak_share=cfg.plane_min_peak_share,
+            min_set_count=cfg.plane_min_set_planes,
+        )
+        if len(model.means):
+            lab, _means = refine_sets(
+                normals[ok], model.means, assign_max_deg=cfg.plane_assign_max_deg, weights=wts
+            )
+            out[ok] = lab.astype(np.int64)
+        return out
+    # every density mode is a candidate; the mixture merges the modes of one broad set
+    seeds = find_sets(
         normals[ok],
         kde_cone_deg=cfg.plane_kde_cone_deg,
         peak_separation_deg=cfg.plane_peak_separation_deg,
-        min_set_share=cfg.plane_min_set_share,
+        min_set_share=1e-9,
         assign_max_deg=cfg.plane_assign_max_deg,
         max_sets=cfg.max_sets,
         rng=cfg.seed,
         weights=wts,
         min_peak_share=cfg.plane_min_peak_share,
-        min_set_count=cfg.plane_min_set_planes,
-    )
-    if len(model.means):
-        lab, _means = refine_sets(
-            normals[ok], model.means, assign_max_deg=cfg.plane_assign_max_deg, weights=wts
+    ).means
+    if not len(seeds):
+        return out
+    n_ok = normals[ok] / np.linalg.norm(normals[ok], axis=1, keepdims=True)
+    kw = {
+        "kappa_max": cfg.plane_set_kappa_max,
+        "background_min": cfg.plane_set_background_min,
+        "background_max": cfg.plane_set_background_max,
+    }
+    mix = merge_set_mixture(n_ok, seeds, weights=wts, **kw)
+    while True:
+        lab = mixture_labels(n_ok, mix, min_radius_deg=cfg.plane_assign_max_deg)
+        count = np.bincount(lab[lab >= 0], weights=wts[lab >= 0], minlength=len(mix.means))
+        share = count / wts.sum()
+        keep = (share >= cfg.plane_min_set_share - 1e-9) & (
+            count >= cfg.plane_min_set_planes - 1e-9
         )
-        out[ok] = lab.astype(np.int64)
+        if keep.all() or not keep.any():
+            break
+        mix = fit_set_mixture(n_ok, mix.means[keep], weights=wts, **kw)
+    if not keep.any():
+        return out
+    order = np.argsort(-count, kind="stable")
+    rank = np.empty(len(order), np.int64)
+    rank[order] = np.arange(len(order))
+    out[ok] = np.where(lab >= 0, rank[np.maximum(lab, 0)], -1)
     return out
 
 

@@ -15,7 +15,16 @@ from scipy.spatial import cKDTree
 
 from jointmap.params.orientation import orient_upward
 
-__all__ = ["SetModel", "find_sets", "assign_sets", "refine_sets"]
+__all__ = [
+    "SetModel",
+    "SetMixture",
+    "find_sets",
+    "assign_sets",
+    "refine_sets",
+    "fit_set_mixture",
+    "merge_set_mixture",
+    "mixture_labels",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -311,3 +320,217 @@ def refine_sets(
             break
         lab = new_lab
     return lab, means
+
+
+# ------------------------------------------------------------------ Fisher mixture
+
+
+@dataclass(frozen=True)
+class SetMixture:
+    """Mixture of axial Fisher distributions (one per set) and a uniform background.
+
+    Attributes
+    ----------
+    means : (S, 3) ndarray
+        Unit mean normals, upward.
+    kappa : (S,) ndarray
+        Fisher concentration of each set (its own, estimated from its members).
+    weight : (S,) ndarray
+        Mixing proportion of each set.
+    background : float
+        Mixing proportion of the uniform background (random joints).
+    loglik : float
+        Weighted log-likelihood of the normals.
+    n_eff : float
+        Sum of the normals' weights (sample size of the information criterion).
+    """
+
+    means: np.ndarray
+    kappa: np.ndarray
+    weight: np.ndarray
+    background: float
+    loglik: float
+    n_eff: float
+
+    @property
+    def bic(self) -> float:
+        """Bayesian information criterion, -2 log L + p ln n; p = 4 per set (direction 2,
+        kappa, proportion), the background proportion included."""
+        return -2.0 * self.loglik + 4.0 * len(self.means) * np.log(max(self.n_eff, 2.0))
+
+
+_LOG_UNIFORM = -np.log(2.0 * np.pi)  # uniform axial density on the hemisphere
+
+
+def _log_axial_fisher(c: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Log density (per steradian of the hemisphere) of the axial Fisher distribution at
+    |cos| = c from the mean: K / (4 pi sinh K) (exp(K c) + exp(-K c)), in a stable form."""
+    k = np.asarray(k, float)
+    return (
+        np.log(k)
+        + _LOG_UNIFORM
+        - np.log1p(-np.exp(-2.0 * k))
+        + k * (c - 1.0)
+        + np.log1p(np.exp(-2.0 * k * c))
+    )
+
+
+def _kappa_from_rbar(rbar: float, kappa_min: float, kappa_max: float) -> float:
+    """Maximum-likelihood Fisher kappa from the mean resultant length R: the root of
+    coth K - 1 / K = R (Banerjee et al. 2005 start, Newton steps), clipped."""
+    rbar = min(max(rbar, 0.0), 1.0 - 1e-12)
+    k = rbar * (3.0 - rbar**2) / (1.0 - rbar**2)
+    for _ in range(4):
+        if not 1e-3 < k < 50.0:
+            break
+        f = 1.0 / np.tanh(k) - 1.0 / k - rbar
+        k = max(k - f / (1.0 / k**2 - 1.0 / np.sinh(k) ** 2), 1e-3)
+    return float(np.clip(k, kappa_min, kappa_max))
+
+
+def _mixture_logp(n, means, kappa, weight, background):
+    c = np.abs(n @ means.T)
+    with np.errstate(divide="ignore"):
+        lp = _log_axial_fisher(c, kappa[None, :]) + np.log(weight)[None, :]
+        lb = np.full((len(n), 1), _LOG_UNIFORM + np.log(background))
+    return np.concatenate([lp, lb], axis=1)
+
+
+def fit_set_mixture(
+    normals: np.ndarray,
+    means: np.ndarray,
+    *,
+    weights: np.ndarray | None = None,
+    kappa_min: float = 2.0,
+    kappa_max: float = 400.0,
+    background_min: float = 0.01,
+    background_max: float = 1.0,
+    max_iter: int = 300,
+    tol: float = 1e-9,
+) -> SetMixture:
+    """Expectation-maximisation of a mixture of axial Fisher distributions, each set with
+    its own mean and concentration, plus a uniform background of random joints.
+
+    Parameters
+    ----------
+    normals : (M, 3) ndarray
+        Unit normals (no NaN).
+    means : (S, 3) ndarray
+        Initial set means (e.g. density modes).
+    weights : (M,) ndarray, optional
+        Weight of each normal (e.g. 1 / planes of its joint); the log-likelihood and the
+        sample size ``n_eff`` are weighted sums.
+    kappa_min, kappa_max : float
+        Bounds of each set's kappa; ``kappa_max`` is the concentration of the planes'
+        orientation error (a set cannot be known tighter than its poles are measured),
+        and keeps a set of two or three near-identical poles from a degenerate likelihood.
+    background_min, background_max : float
+        Bounds of the background proportion: the floor gives random joints far from every
+        set somewhere to go; the cap keeps the background from swallowing a sparse, broad
+        set (random joints are a minority of the discontinuities).
+
+    Returns
+    -------
+    SetMixture
+    """
+    n = np.asarray(normals, float)
+    means = np.array(means, float, copy=True).reshape(-1, 3)
+    w = np.ones(len(n)) if weights is None else np.asarray(weights, float)
+    n_eff = float(w.sum())
+    s = len(means)
+    kappa = np.full(s, 20.0)
+    weight = np.full(s, (1.0 - 0.05) / max(s, 1))
+    bg = 0.05 if s else 1.0
+    ll_old = -np.inf
+    for _ in range(max_iter):
+        lp = _mixture_logp(n, means, kappa, weight, bg)
+        mx = lp.max(axis=1, keepdims=True)
+        lse = mx[:, 0] + np.log(np.exp(lp - mx).sum(axis=1))
+        ll = float((w * lse).sum())
+        r = np.exp(lp - lse[:, None]) * w[:, None]
+        tot = r.sum(axis=0)
+        for k in range(s):
+            if tot[k] <= 1e-9:
+                continue
+            new = _axial_mean(n * np.sqrt(r[:, k])[:, None])
+            sgn = np.sign(n @ new)
+            sgn[sgn == 0] = 1.0
+            res = (r[:, k, None] * sgn[:, None] * n).sum(axis=0)
+            rl = float(np.linalg.norm(res))
+            means[k] = orient_upward(res / rl if rl > 0 else new)[0]
+            kappa[k] = _kappa_from_rbar(rl / tot[k], kappa_min, kappa_max)
+        prop = tot / max(n_eff, 1e-12)
+        bg = min(max(float(prop[-1]), background_min), background_max)
+        weight = np.maximum(prop[:-1], 1e-12)
+        weight = weight / weight.sum() * (1.0 - bg) if s else weight
+        if ll - ll_old < tol * max(abs(ll), 1.0):
+            break
+        ll_old = ll
+    lp = _mixture_logp(n, means, kappa, weight, bg)
+    mx = lp.max(axis=1, keepdims=True)
+    ll = float((w * (mx[:, 0] + np.log(np.exp(lp - mx).sum(axis=1)))).sum())
+    return SetMixture(means, kappa, weight, bg, ll, n_eff)
+
+
+def merge_set_mixture(
+    normals: np.ndarray,
+    means: np.ndarray,
+    *,
+    weights: np.ndarray | None = None,
+    **fit_kw,
+) -> SetMixture:
+    """Fit the mixture (:func:`fit_set_mixture`) from candidate set means and merge, one
+    pair at a time, the two sets whose union one Fisher distribution explains best, while
+    that lowers the Bayesian information criterion (Schwarz 1978).
+
+    Density modes over-split a set of low kappa (its poles are spread wider than the
+    counting cone and form several peaks); each set has its own kappa, so the spread of a
+    broad set is judged against its own members, not against a tight set elsewhere on
+    the sphere.
+    """
+    n = np.asarray(normals, float)
+    mix = fit_set_mixture(n, means, weights=weights, **fit_kw)
+    while len(mix.means) > 1:
+        best = None
+        m = mix.means
+        for a in range(len(m)):
+            for b in range(a + 1, len(m)):
+                wa, wb = mix.weight[a], mix.weight[b]
+                ma = m[a] if m[a] @ m[b] >= 0 else -m[a]
+                mm = wa * ma + wb * m[b]
+                mm = orient_upward(mm / np.linalg.norm(mm))[0]
+                init = np.concatenate([np.delete(m, [a, b], axis=0), mm[None]])
+                cand = fit_set_mixture(n, init, weights=weights, **fit_kw)
+                if best is None or cand.bic < best.bic:
+                    best = cand
+        if best is None or best.bic >= mix.bic:
+            break
+        mix = best
+    return mix
+
+
+def mixture_labels(
+    normals: np.ndarray, mix: SetMixture, *, min_radius_deg: float = 0.0
+) -> np.ndarray:
+    """Most probable set of each normal under the mixture, -1 where the background (a
+    random joint) is more probable than every set, unless the normal lies within
+    ``min_radius_deg`` of that set's mean; NaN rows get -1.
+
+    Returns
+    -------
+    (M,) int16 ndarray
+    """
+    n = np.asarray(normals, float)
+    out = np.full(len(n), -1, np.int16)
+    fin = np.isfinite(n).all(axis=1)
+    if len(mix.means) == 0 or not fin.any():
+        return out
+    lp = _mixture_logp(n[fin], mix.means, mix.kappa, mix.weight, mix.background)
+    s = len(mix.means)
+    best = np.argmax(lp[:, :s], axis=1)
+    near = np.abs(n[fin] @ mix.means.T)[np.arange(len(best)), best] >= np.cos(
+        np.radians(min_radius_deg)
+    )
+    keep = (lp[np.arange(len(best)), best] >= lp[:, s]) | near
+    out[fin] = np.where(keep, best, -1)
+    return out
