@@ -754,7 +754,8 @@ def plane_level_sets(
         else np.ones(int(ok.sum()))
     )
     if joint_weights is not None:
-        wts = wts * np.asarray(joint_weights, float)[ok]
+        joint_weights = np.asarray(joint_weights, float)
+        wts = wts * joint_weights[ok]
     if not cfg.plane_set_mixture:
         model = find_sets(
             normals[ok],
@@ -789,6 +790,10 @@ def plane_level_sets(
     if not len(seeds):
         return out
     n_ok = normals[ok] / np.linalg.norm(normals[ok], axis=1, keepdims=True)
+    # the mixture's sample size (BIC) and the plane count test are in joints (planes where
+    # no joint weights are given), whatever the pole weighting
+    units = float(np.sum(joint_weights[ok])) if joint_weights is not None else float(ok.sum())
+    wts = wts / wts.sum() * units
     kw = {
         "kappa_max": cfg.plane_set_kappa_max,
         "background_min": cfg.plane_set_background_min,
