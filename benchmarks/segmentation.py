@@ -365,7 +365,7 @@ def main(argv=None) -> int:
     if a.full:
         seeds, n = a.seeds or [1, 2, 3], a.n_points or 1_000_000
         baselines = list(BASELINES) if a.baselines is None else a.baselines
-        scaling = a.scaling if a.scaling is not None else [1_000_000, 4_000_000, 12_800_000]
+        scaling = a.scaling or [1_000_000, 4_000_000, 12_800_000]  # bare --scaling too
         robust = True
     else:
         seeds, n = a.seeds or [1], a.n_points or 300_000
