@@ -435,3 +435,53 @@ def test_contact_edges_hand_example():
     assert sorted(zip(ei2.tolist(), ej2.tolist(), strict=True)) == [(0, 2), (1, 2), (2, 1), (4, 2)]
     assert touching_pairs(lab, ei2, ej2).tolist() == [[0, 1], [1, 2]]
     assert touching_pairs(lab, ei[:0], ej[:0]).shape == (0, 2)
+
+
+def _split_brute_force(xyz, lab, knn_idx, knn_dist, barrier, radius_m):
+    """Reference for split_at_barriers: every same-label k-NN edge within the radius, cut
+    when any barrier point of another label lies strictly inside its Gabriel ball;
+    connected components of the rest, per label."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    b = np.flatnonzero(barrier)
+    rows, cols = [], []
+    for i in range(len(xyz)):
+        for j, d in zip(knn_idx[i, 1:], knn_dist[i, 1:], strict=True):
+            if lab[i] < 0 or lab[i] != lab[j] or d > radius_m:
+                continue
+            mid = 0.5 * (xyz[i] + xyz[j])
+            inside = np.linalg.norm(xyz[b] - mid, axis=1) < 0.5 * d * (1 - 1e-6)
+            if not np.any(inside & (lab[b] != lab[i])):
+                rows.append(i)
+                cols.append(j)
+    g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(xyz),) * 2)
+    return connected_components(g, directed=False)[1]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_split_at_barriers_matches_brute_force(seed):
+    # two labelled sheets with scattered barrier points (other labels, unlabelled
+    # non-planar points) and a partial barrier row: the border pre-filter of
+    # split_at_barriers must not change which parts are connected
+    rng = np.random.default_rng(seed)
+    g = rng.uniform([0, 0], [1.2, 0.6], (1500, 2))
+    xyz = np.c_[g, rng.normal(0, 0.002, len(g))]
+    lab = np.where(g[:, 1] < 0.3, 0, 1)
+    row = (np.abs(g[:, 0] - 0.6) < 0.012) & (g[:, 1] < 0.5)
+    other = rng.random(len(g)) < 0.03
+    lab = np.where(row | other, np.where(rng.random(len(g)) < 0.5, -1, 2), lab)
+    barrier = (lab >= 0) | row | other
+    d, i = cKDTree(xyz).query(xyz, k=10)
+    out, parent = split_at_barriers(xyz, lab, 3, i, d, barrier, radius_m=0.05, min_size=20)
+    comp = _split_brute_force(xyz, lab, i, d, barrier, 0.05)
+    # the same partition of every label's points into parts of >= min_size
+    for pl in range(3):
+        sel = np.flatnonzero(lab == pl)
+        ids, cnt = np.unique(comp[sel], return_counts=True)
+        big = set(ids[cnt >= 20].tolist())
+        for c in big:
+            members = sel[comp[sel] == c]
+            assert len(np.unique(out[members])) == 1
+        labels_big = [np.unique(out[sel[comp[sel] == c]])[0] for c in big]
+        assert len(set(labels_big)) == len(big)
