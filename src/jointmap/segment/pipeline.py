@@ -758,37 +758,29 @@ def plane_level_sets(
     if joint_weights is not None:
         joint_weights = np.asarray(joint_weights, float)
         wts = wts * joint_weights[ok]
-    if not cfg.plane_set_mixture:
-        model = find_sets(
-            normals[ok],
-            kde_cone_deg=cfg.plane_kde_cone_deg,
-            peak_separation_deg=cfg.plane_peak_separation_deg,
-            min_set_share=cfg.plane_min_set_share,
-            assign_max_deg=cfg.plane_assign_max_deg,
-            max_sets=cfg.max_sets,
-            rng=cfg.seed,
-            weights=wts,
-            min_peak_share=cfg.plane_min_peak_share,
-            min_set_count=cfg.plane_min_set_planes,
-        )
+    mixture = cfg.plane_set_mixture
+    # with the mixture every density mode is a candidate (it merges the modes of one broad
+    # set and applies the share and plane-count tests itself)
+    model = find_sets(
+        normals[ok],
+        kde_cone_deg=cfg.plane_kde_cone_deg,
+        peak_separation_deg=cfg.plane_peak_separation_deg,
+        min_set_share=1e-9 if mixture else cfg.plane_min_set_share,
+        assign_max_deg=cfg.plane_assign_max_deg,
+        max_sets=cfg.max_sets,
+        rng=cfg.seed,
+        weights=wts,
+        min_peak_share=cfg.plane_min_peak_share,
+        min_set_count=0.0 if mixture else cfg.plane_min_set_planes,
+    )
+    if not mixture:
         if len(model.means):
             lab, _means = refine_sets(
                 normals[ok], model.means, assign_max_deg=cfg.plane_assign_max_deg, weights=wts
             )
             out[ok] = lab.astype(np.int64)
         return out
-    # every density mode is a candidate; the mixture merges the modes of one broad set
-    seeds = find_sets(
-        normals[ok],
-        kde_cone_deg=cfg.plane_kde_cone_deg,
-        peak_separation_deg=cfg.plane_peak_separation_deg,
-        min_set_share=1e-9,
-        assign_max_deg=cfg.plane_assign_max_deg,
-        max_sets=cfg.max_sets,
-        rng=cfg.seed,
-        weights=wts,
-        min_peak_share=cfg.plane_min_peak_share,
-    ).means
+    seeds = model.means
     if not len(seeds):
         return out
     n_ok = normals[ok] / np.linalg.norm(normals[ok], axis=1, keepdims=True)
