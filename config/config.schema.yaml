@@ -494,6 +494,10 @@ properties:
         type: boolean
         default: true
         description: split planes into the exposures that points of other surfaces separate
+      roi_grow:
+        type: boolean
+        default: true
+        description: guided runs grow the planes found in the ROIs into the points outside them
       merge_distance_m:
         type: [number, "null"]
         exclusiveMinimum: 0

@@ -53,3 +53,49 @@ def test_guided_run_keeps_the_unguided_density_and_does_less_work(cloud):
         if top >= 0.8 * len(lab):
             found.add(p)
     assert found == truth_in_roi
+
+
+def _cut_rois(cloud):
+    """One ROI per plane of sets 0 and 1 holding only its western half (a box edge)."""
+    set_of_point = np.where(cloud.label >= 0, cloud.set_of_plane[np.maximum(cloud.label, 0)], -1)
+    rois = []
+    for p in np.unique(cloud.label[(set_of_point >= 0) & (set_of_point <= 1)]):
+        idx = np.flatnonzero(cloud.label == p)
+        x = cloud.xyz[idx, 0]
+        rois.append(idx[x < np.median(x)])
+    return rois, set_of_point
+
+
+def _best_share(res, cloud, p):
+    lab = res.plane_id[cloud.label == p]
+    return np.bincount(lab[lab >= 0]).max() / len(lab) if (lab >= 0).any() else 0.0
+
+
+def test_guided_planes_grow_beyond_the_roi_edge_to_the_whole_exposure(cloud):
+    cfg = SegmentConfig(max_working_points=20_000)
+    rois, set_of_point = _cut_rois(cloud)
+    n_act = len(np.unique(np.concatenate(rois)))
+    gcfg = guided_config(cfg, n_act, len(cloud.xyz))
+    grown = segment_cloud(cloud.xyz, rois=rois, config=gcfg)
+    cut = segment_cloud(cloud.xyz, rois=rois, config=dataclasses.replace(gcfg, roi_grow=False))
+    in_roi = {int(cloud.label[r[0]]) for r in rois}
+    for p in in_roi:
+        # the ROI holds half of each plane: without growth a plane stops at the ROI edge,
+        # with it the plane reaches the rectangle's far edge
+        assert _best_share(cut, cloud, p) <= 0.55
+        assert _best_share(grown, cloud, p) >= 0.95
+        lab = grown.plane_id[cloud.label == p]
+        top = np.bincount(lab[lab >= 0]).argmax()
+        row = grown.planes.set_index("plane_id").loc[top]
+        assert row["trace_length_m"] == pytest.approx(np.hypot(1.2, 1.0), rel=0.05)
+    assert grown.flags["n_grown_beyond_rois"] > 0.9 * sum(map(len, rois))
+    # growth follows the plane only: the third set (no ROI) stays unlabelled, and the points
+    # taken outside the ROIs keep roi_id -1 and get a normal
+    assert (grown.plane_id[set_of_point == 2] == -1).all()
+    outside = np.ones(len(cloud.xyz), bool)
+    outside[np.concatenate(rois)] = False
+    took = outside & (grown.plane_id >= 0)
+    assert took.sum() > 0
+    assert (grown.roi_id[took] == -1).all()
+    assert np.isfinite(grown.normals[took]).all()
+    assert "n_grown_beyond_rois" not in cut.flags

@@ -485,3 +485,49 @@ def test_split_at_barriers_matches_brute_force(seed):
             assert len(np.unique(out[members])) == 1
         labels_big = [np.unique(out[sel[comp[sel] == c]])[0] for c in big]
         assert len(set(labels_big)) == len(big)
+
+
+def test_grow_beyond_follows_the_plane_and_stops_at_gaps_and_other_surfaces():
+    from jointmap.segment.planes import grow_beyond
+
+    rng = np.random.default_rng(3)
+    s = 0.02
+    g = np.arange(0, 2.0, s)
+    u, v = np.meshgrid(g, g[:50])
+    sheet = np.c_[u.ravel(), v.ravel(), rng.normal(0, 0.001, u.size)]  # z = 0, 2 x 1 m
+    seeds = sheet[sheet[:, 0] < 0.5]
+    rest = sheet[sheet[:, 0] >= 0.5]
+    far = rest[rest[:, 0] >= 1.5] + [0.5, 0, 0]  # coplanar, beyond a 0.5 m gap
+    near = rest[rest[:, 0] < 1.5]
+    # a vertical wall standing on the sheet's far edge of the near part (x = 1.5)
+    wz = np.arange(s, 0.6, s)
+    wy, wzz = np.meshgrid(g[:50], wz)
+    wall = np.c_[np.full(wy.size, 1.5), wy.ravel(), wzz.ravel()]
+    cand = np.r_[near, far, wall]
+    lab, nrm = grow_beyond(
+        seeds,
+        np.zeros(len(seeds), np.int64),
+        cand,
+        np.array([[0.0, 0.0, 1.0]]),
+        np.array([0.0]),
+        np.array([0.005]),
+        voxel_m=s,
+        radius_m=2.5 * s,
+        max_angle_deg=10.0,
+    )
+    n_near, n_far = len(near), len(far)
+    # the plane's continuation; only the corner next to the wall (mixed neighbourhoods,
+    # tilted PCA normals) may stay out
+    assert (lab[:n_near] == 0).mean() > 0.95
+    assert (near[lab[:n_near] != 0, 0] >= 1.5 - 3 * s).all()
+    assert (lab[n_near : n_near + n_far] == -1).all()  # not across the gap
+    assert (lab[n_near + n_far :] == 0).sum() <= 50  # at most the wall's foot row
+    ok = lab == 0
+    assert np.allclose(np.abs(nrm[ok, 2]), 1.0, atol=0.02)
+    assert np.isnan(nrm[~ok]).all()
+    # no labelled seed: nothing grows
+    lab0, _ = grow_beyond(
+        seeds, np.full(len(seeds), -1), cand, np.array([[0.0, 0.0, 1.0]]), np.array([0.0]),
+        np.array([0.005]), voxel_m=s, radius_m=2.5 * s, max_angle_deg=10.0,
+    )  # fmt: skip
+    assert (lab0 == -1).all()

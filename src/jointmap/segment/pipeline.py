@@ -71,6 +71,7 @@ from jointmap.segment.planes import (
     contact_edges,
     fit_plane_lsq,
     fit_plane_msac,
+    grow_beyond,
     grow_labels,
     moments_fit,
     relief_ratio,
@@ -231,6 +232,11 @@ class SegmentConfig:
         After merging, split a plane into the exposures that points of other surfaces
         (a crossing joint's trace strip, a step) separate
         (:func:`jointmap.segment.planes.split_at_barriers`); scan holes split nothing.
+    roi_grow : bool
+        ROI-guided runs: grow each plane found inside the ROIs into the points outside
+        them (:func:`jointmap.segment.planes.grow_beyond`: connected, within the plane's
+        band, normal within ``plane_normal_max_deg``), so that an exposure is not cut
+        where a box, a photograph's view or the z-buffer ends. No effect unguided.
     merge_distance_m : float or None
         Coplanarity tolerance for merging, and the smallest spacing between distinct
         parallel planes; None: max(3 sigma_full, 2 s).
@@ -315,6 +321,7 @@ class SegmentConfig:
     merge_angle_deg: float = 8.0
     curved_merge_max_deg: float = 20.0
     split_at_crossings: bool = True
+    roi_grow: bool = True
     merge_distance_m: float | None = None
     min_plane_points: int = 200
     plane_max_relief_ratio: float = 0.015
@@ -1192,6 +1199,38 @@ def segment_cloud(
         pn2, pd2, cen, rms, cntp = moments_fit(p, lab, n_pl)
         good = np.isfinite(pn2[:, 0])
         pn[good], pd_[good] = pn2[good], pd2[good]
+    if rois is not None and cfg.roi_grow:
+        # ---- guided: continue the planes beyond the ROIs ------------------------------
+        out_idx = np.flatnonzero(~active & finite)
+        if len(out_idx):
+            t_g = time.perf_counter()
+            g_lab, g_nrm = grow_beyond(
+                w,
+                wl,
+                xyz[out_idx] - origin,
+                pn,
+                pd_,
+                band_f,
+                voxel_m=s_w,
+                radius_m=r_conn,
+                max_angle_deg=cfg.plane_normal_max_deg,
+                k=k,
+            )
+            took = g_lab >= 0
+            ext = out_idx[took]
+            act = np.r_[act, ext]
+            p = np.r_[p, xyz[ext] - origin]
+            lab = np.r_[lab, g_lab[took]]
+            normals_out[ext] = g_nrm[took].astype(np.float32)
+            pn2, pd2, cen, rms, cntp = moments_fit(p, lab, n_pl)
+            good = np.isfinite(pn2[:, 0])
+            pn[good], pd_[good] = pn2[good], pd2[good]
+            flags["n_grown_beyond_rois"] = int(len(ext))
+            logger.info(
+                "guided: planes grown by %d points outside the ROIs (%.1f s)",
+                len(ext),
+                time.perf_counter() - t_g,
+            )
     # ---- drop fragments and the scanned ground, renumber -------------------------------
     cntp = np.bincount(lab[lab >= 0], minlength=n_pl)
     keep = (cntp >= cfg.min_plane_points) & np.isfinite(pn2[:, 0])

@@ -28,6 +28,7 @@ __all__ = [
     "relief_ratio",
     "cloud_noise_m",
     "split_at_barriers",
+    "grow_beyond",
 ]
 
 logger = logging.getLogger(__name__)
@@ -295,6 +296,134 @@ def grow_labels(
         lab[u[ok]] = cs[np.arange(len(u)), best][ok]
         logger.debug("grow round %d: %d points joined", it, int(ok.sum()))
     return lab
+
+
+def _pca_normals(xyz_m: np.ndarray, nb: np.ndarray) -> np.ndarray:
+    """Unit normals (smallest-eigenvalue eigenvectors) of the neighbourhoods ``nb`` (M, k)."""
+    q = xyz_m[nb]
+    q = q - q.mean(axis=1, keepdims=True)
+    cov = np.einsum("mki,mkj->mij", q, q)
+    return np.linalg.eigh(cov)[1][:, :, 0]
+
+
+def grow_beyond(
+    seed_xyz_m: np.ndarray,
+    seed_plane: np.ndarray,
+    cand_xyz_m: np.ndarray,
+    plane_n: np.ndarray,
+    plane_d: np.ndarray,
+    band_m: np.ndarray,
+    *,
+    voxel_m: float,
+    radius_m: float,
+    max_angle_deg: float,
+    k: int = 16,
+    max_rounds: int = 2000,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Grow planes from labelled seed points into a second point set (the points outside
+    the ROIs of a guided run).
+
+    A detection box cuts an exposure where the photograph's view, the box or the z-buffer
+    ends, not where the joint ends. The candidates are thinned to ``voxel_m`` voxels and
+    taken breadth-first from the seeds: a voxel joins a plane when a labelled seed or voxel
+    lies within ``radius_m``, its centroid lies within the plane's band and its local PCA
+    normal (``k`` nearest candidate voxels, computed only for voxels the front reaches) is
+    within ``max_angle_deg`` of the plane normal. A candidate point then takes its voxel's
+    plane when it lies within that plane's band itself.
+
+    Parameters
+    ----------
+    seed_xyz_m, seed_plane : (S, 3), (S,) ndarrays
+        Labelled points (plane index, -1 none; unlabelled seeds are ignored).
+    cand_xyz_m : (C, 3) ndarray
+        Points that may join a plane.
+    plane_n, plane_d, band_m : (P, 3), (P,), (P,) ndarrays
+        Plane equations (n . x + d = 0) and accepted distances, metres.
+
+    Returns
+    -------
+    plane : (C,) int64 ndarray
+        Plane per candidate point, -1 none.
+    normals : (C, 3) float ndarray
+        The voxel normal of each point that joined a plane (oriented like the plane), NaN
+        elsewhere.
+    """
+    n_c = len(cand_xyz_m)
+    out = np.full(n_c, -1, np.int64)
+    nrm_out = np.full((n_c, 3), np.nan)
+    lab_s = np.asarray(seed_plane)
+    sel = lab_s >= 0
+    if n_c == 0 or not sel.any() or len(plane_n) == 0:
+        return out, nrm_out
+    from jointmap.segment.normals import voxel_downsample
+
+    cw, cinv, _ = voxel_downsample(np.asarray(cand_xyz_m, np.float64), voxel_m)
+    lab_v = np.full(len(cw), -1, np.int64)
+    nrm_v = np.full((len(cw), 3), np.nan)
+    cos_max = np.cos(np.radians(max_angle_deg))
+    tree_c = cKDTree(cw)
+    kk = int(min(k, len(cw)))
+
+    def accept(j: np.ndarray, lab: np.ndarray) -> np.ndarray:
+        """Band and normal test of voxels ``j`` against planes ``lab``."""
+        dist = np.abs(np.einsum("nj,nj->n", plane_n[lab], cw[j]) + plane_d[lab])
+        ok = dist <= band_m[lab]
+        if kk >= 3 and ok.any():
+            jj = j[ok]
+            need = ~np.isfinite(nrm_v[jj, 0])
+            if need.any():
+                nb = np.atleast_2d(tree_c.query(cw[jj[need]], k=kk, workers=-1)[1])
+                nrm_v[jj[need]] = _pca_normals(cw, nb)
+            ok[ok] = np.abs(np.einsum("nj,nj->n", nrm_v[jj], plane_n[lab[ok]])) >= cos_max
+        return ok
+
+    # first ring: candidate voxels next to a labelled seed
+    ss = np.asarray(seed_xyz_m)[sel]
+    dist0, near = cKDTree(ss).query(cw, k=1, distance_upper_bound=radius_m, workers=-1)
+    j = np.flatnonzero(np.isfinite(dist0))
+    lab0 = lab_s[sel][near[j]]
+    ok = accept(j, lab0)
+    lab_v[j[ok]] = lab0[ok]
+    front = j[ok]
+    rounds = 0
+    while len(front) and rounds < max_rounds:
+        rounds += 1
+        nbl = tree_c.query_ball_point(cw[front], radius_m, workers=-1, return_sorted=False)
+        lens = np.fromiter((len(x) for x in nbl), np.int64, len(nbl))
+        if lens.sum() == 0:
+            break
+        src = np.repeat(front, lens)
+        dst = np.fromiter((i for x in nbl for i in x), np.int64, int(lens.sum()))
+        new = lab_v[dst] < 0
+        src, dst = src[new], dst[new]
+        if len(dst) == 0:
+            break
+        lab = lab_v[src]
+        # one candidate plane per voxel: the nearest to its centroid
+        dd = np.abs(np.einsum("nj,nj->n", plane_n[lab], cw[dst]) + plane_d[lab])
+        o = np.lexsort((dd, dst))
+        dst, lab = dst[o], lab[o]
+        first = np.r_[True, dst[1:] != dst[:-1]]
+        dst, lab = dst[first], lab[first]
+        ok = accept(dst, lab)
+        lab_v[dst[ok]] = lab[ok]
+        front = dst[ok]
+    pl = lab_v[cinv]
+    ps = np.maximum(pl, 0)
+    res = np.abs(np.einsum("nj,nj->n", plane_n[ps], cand_xyz_m) + plane_d[ps])
+    has = (pl >= 0) & (res <= band_m[ps])
+    out[has] = pl[has]
+    nv = nrm_v[cinv[has]]
+    sgn = np.sign(np.einsum("nj,nj->n", nv, plane_n[pl[has]]))
+    nrm_out[has] = nv * np.where(sgn == 0, 1.0, sgn)[:, None]
+    logger.info(
+        "grow beyond: %d of %d candidate voxels joined %d planes in %d rounds",
+        int((lab_v >= 0).sum()),
+        len(cw),
+        len(np.unique(lab_v[lab_v >= 0])),
+        rounds,
+    )
+    return out, nrm_out
 
 
 def contact_edges(
