@@ -531,3 +531,28 @@ def test_grow_beyond_follows_the_plane_and_stops_at_gaps_and_other_surfaces():
         np.array([0.005]), voxel_m=s, radius_m=2.5 * s, max_angle_deg=10.0,
     )  # fmt: skip
     assert (lab0 == -1).all()
+
+
+def test_drop_stray_parts_unassigns_small_detached_pieces_only():
+    from jointmap.segment.planes import drop_stray_parts
+
+    g = np.arange(0, 2.0, 0.02)
+    u, v = np.meshgrid(g, g[:50])
+    sheet = np.c_[u.ravel(), v.ravel(), np.zeros(u.size)]  # 5000 points, 2 x 1 m
+    big_piece = sheet[:1500] + [5.0, 0.0, 0.0]  # detached but 30 % of the plane: kept
+    lone = np.array([[12.0, 0.0, 0.0]])  # one point 10 m away (doubles the diameter)
+    clump = sheet[:5] + [0.0, 3.0, 0.0]  # 5 points 2 m away
+    other = sheet + [0.0, 0.0, 5.0]  # another plane
+    xyz = np.r_[sheet, big_piece, lone, clump, other]
+    lab = np.r_[np.zeros(5000 + 1500 + 1 + 5, np.int64), np.ones(5000, np.int64)]
+    lab[10] = -1  # unassigned points stay unassigned
+    out = drop_stray_parts(xyz, lab, 2, cell_m=0.05)
+    assert (out[:6500][lab[:6500] >= 0] == 0).all()
+    assert out[10] == -1
+    assert (out[6500:6506] == -1).all()
+    assert (out[6506:] == 1).all()
+    # a cell as large as the clump's 2 m gap joins it; the lone point 5 m beyond the big
+    # piece stays detached
+    coarse = drop_stray_parts(xyz, lab, 2, cell_m=3.0)
+    assert (coarse[6501:6506] == 0).all()
+    assert coarse[6500] == -1

@@ -69,6 +69,7 @@ from jointmap.segment.planes import (
     cloud_noise_m,
     connected_exposures,
     contact_edges,
+    drop_stray_parts,
     fit_plane_lsq,
     fit_plane_msac,
     grow_beyond,
@@ -1231,6 +1232,7 @@ def segment_cloud(
                 len(ext),
                 time.perf_counter() - t_g,
             )
+    lab = drop_stray_parts(p, lab, n_pl, cell_m=r_conn)
     # ---- drop fragments and the scanned ground, renumber -------------------------------
     cntp = np.bincount(lab[lab >= 0], minlength=n_pl)
     keep = (cntp >= cfg.min_plane_points) & np.isfinite(pn2[:, 0])

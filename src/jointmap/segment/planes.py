@@ -29,6 +29,7 @@ __all__ = [
     "cloud_noise_m",
     "split_at_barriers",
     "grow_beyond",
+    "drop_stray_parts",
 ]
 
 logger = logging.getLogger(__name__)
@@ -424,6 +425,83 @@ def grow_beyond(
         rounds,
     )
     return out, nrm_out
+
+
+def drop_stray_parts(
+    xyz_m: np.ndarray,
+    plane_of: np.ndarray,
+    n_planes: int,
+    *,
+    cell_m: float,
+    max_share: float = 0.02,
+    max_points: int = 200,
+) -> np.ndarray:
+    """Unassign the small pieces of a plane that are not connected to the rest of it.
+
+    One plane is one connected exposure. A few points can still carry a plane's label far
+    from it (a full-resolution point in a shared voxel, a band that reaches another
+    surface); one such point can double the plane's trace length (its diameter). The
+    points of each plane are binned into cubic cells of ``cell_m``; cells that share a
+    face, edge or corner are connected. Components holding fewer than ``max_share`` of
+    the plane's points and fewer than ``max_points`` points become unassigned.
+
+    Parameters
+    ----------
+    xyz_m : (N, 3) ndarray
+    plane_of : (N,) int ndarray
+        Plane per point, -1 none.
+    n_planes : int
+    cell_m : float
+        Cell edge, metres (the working voxel: the scale at which exposures are connected).
+
+    Returns
+    -------
+    (N,) int64 ndarray
+        The labels with the stray pieces set to -1.
+    """
+    lab = np.asarray(plane_of, dtype=np.int64).copy()
+    on = np.flatnonzero(lab >= 0)
+    if len(on) == 0 or not cell_m > 0:
+        return lab
+    ijk = np.floor((xyz_m[on] - xyz_m[on].min(axis=0)) / cell_m).astype(np.int64) + 1
+    dims = ijk.max(axis=0) + 2
+    if float(n_planes) * float(np.prod(dims.astype(float))) >= 2.0**62:
+        logger.warning("drop_stray_parts: grid too large for int64 keys; skipped")
+        return lab
+    key = ((lab[on] * dims[0] + ijk[:, 0]) * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    cells, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    rows, cols = [], []
+    # the 13 "forward" neighbours of the 26 (the linear offset is positive); padding of
+    # one cell on every side keeps neighbours inside the plane's own block of keys
+    for di, dj, dk in np.ndindex(3, 3, 3):
+        off = ((di - 1) * dims[1] + (dj - 1)) * dims[2] + (dk - 1)
+        if off <= 0:
+            continue
+        pos = np.minimum(np.searchsorted(cells, cells + off), len(cells) - 1)
+        hit = np.flatnonzero(cells[pos] == cells + off)
+        rows.append(hit)
+        cols.append(pos[hit])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    n_comp, comp = connected_components(
+        coo_matrix((np.ones(len(r)), (r, c)), shape=(len(cells),) * 2), directed=False
+    )
+    comp_pts = np.bincount(comp, weights=cnt, minlength=n_comp)
+    plane_of_cell = cells // (dims[0] * dims[1] * dims[2])
+    comp_plane = np.zeros(n_comp, np.int64)
+    comp_plane[comp] = plane_of_cell
+    plane_pts = np.bincount(lab[on], minlength=n_planes).astype(float)
+    stray = (comp_pts < max_share * plane_pts[comp_plane]) & (comp_pts < max_points)
+    drop = stray[comp[inv]]
+    lab[on[drop]] = -1
+    if drop.any():
+        logger.info(
+            "%d stray points in %d pieces unassigned from %d planes",
+            int(drop.sum()),
+            int(stray.sum()),
+            len(np.unique(comp_plane[stray])),
+        )
+    return lab
 
 
 def contact_edges(
