@@ -556,3 +556,16 @@ def test_drop_stray_parts_unassigns_small_detached_pieces_only():
     coarse = drop_stray_parts(xyz, lab, 2, cell_m=3.0)
     assert (coarse[6501:6506] == 0).all()
     assert coarse[6500] == -1
+
+
+def test_group_median_matches_numpy_per_group():
+    from jointmap.segment.planes import group_median
+
+    rng = np.random.default_rng(5)
+    lab = rng.integers(-1, 40, 20_000)
+    lab[lab == 7] = -1  # an empty group
+    v = rng.normal(0.0, 3.0, len(lab)).round(2)  # many ties
+    got = group_median(v, lab, 41)
+    want = np.array([np.median(v[lab == g]) if (lab == g).any() else np.nan for g in range(41)])
+    assert np.allclose(got, want, equal_nan=True)
+    assert np.isnan(got[7]) and np.isnan(got[40])

@@ -75,7 +75,8 @@ from jointmap.segment.planes import (
     grow_beyond,
     grow_labels,
     moments_fit,
-    relief_ratio,
+    relief_from_terms,
+    relief_terms,
     split_at_barriers,
     touching_pairs,
 )
@@ -1240,9 +1241,9 @@ def segment_cloud(
         # non-planar patches (broken rock, rubble): relief too large for their extent. The
         # cloud's noise is the point-weighted median of the planes' in-cell scatter (rough
         # rock also scatters inside a cell; that part is relief, not noise).
-        noise = relief_ratio(p, lab, n_pl, cell_m=s_w)[2]
-        sig_n = cloud_noise_m(np.where(keep, noise, np.nan), cntp)
-        ratio = relief_ratio(p, lab, n_pl, cell_m=s_w, max_noise_m=sig_n)[0]
+        terms = relief_terms(p, lab, n_pl, cell_m=s_w)
+        sig_n = cloud_noise_m(np.where(keep, terms.noise_m, np.nan), cntp)
+        ratio = relief_from_terms(terms, max_noise_m=sig_n)[0]
         nonplanar = keep & (ratio > cfg.plane_max_relief_ratio)
         flags["noise_m"] = sig_n
         flags["n_nonplanar_planes"] = int(nonplanar.sum())

@@ -26,6 +26,9 @@ __all__ = [
     "touching_pairs",
     "moments_fit",
     "relief_ratio",
+    "relief_terms",
+    "relief_from_terms",
+    "ReliefTerms",
     "cloud_noise_m",
     "split_at_barriers",
     "grow_beyond",
@@ -567,7 +570,13 @@ def group_median(values: np.ndarray, label: np.ndarray, n_labels: int) -> np.nda
     """Median of ``values`` per label 0 .. n_labels - 1 (-1 ignored; NaN for empty labels)."""
     sel = label >= 0
     lab, v = label[sel], values[sel]
-    order = np.lexsort((v, lab))
+    if len(v) and np.isfinite(v).all():
+        # one float sort instead of a two-key lexsort (3-4x faster): groups are separated
+        # by more than the value range, so the order is by label, then by value
+        lo, span = float(v.min()), float(v.max() - v.min())
+        order = np.argsort(lab * (2.0 * span + 1.0) + (v - lo))
+    else:
+        order = np.lexsort((v, lab))
     vs = v[order]
     cnt = np.bincount(lab, minlength=n_labels)
     start = np.cumsum(cnt) - cnt
@@ -618,6 +627,23 @@ def relief_ratio(
     ratio, relief_m, noise_m, extent_m : (P,) ndarrays
         NaN for groups with fewer than 3 points (ratio also where the extent is 0).
     """
+    return relief_from_terms(relief_terms(xyz_m, label, n_labels, cell_m=cell_m), max_noise_m)
+
+
+@dataclass(frozen=True)
+class ReliefTerms:
+    """Per-group terms of :func:`relief_ratio`: point count, squared RMS residual of the
+    least-squares plane, in-cell noise estimate and extent (metres)."""
+
+    count: np.ndarray
+    rms2_m2: np.ndarray
+    noise_m: np.ndarray
+    extent_m: np.ndarray
+
+
+def relief_terms(xyz_m: np.ndarray, label: np.ndarray, n_labels: int, *, cell_m: float):
+    """The expensive part of :func:`relief_ratio` (one pass over the points), so that the
+    ratio can be formed for several noise bounds (:func:`relief_from_terms`)."""
     if not cell_m > 0:
         raise ValueError(f"cell_m must be > 0, got {cell_m}")
     label = np.asarray(label, np.int64)
@@ -640,11 +666,18 @@ def relief_ratio(
     ok = mc >= 2
     off = np.abs(res - mean[cell])[ok] * np.sqrt(mc[ok] / (mc[ok] - 1.0))
     noise = np.nan_to_num(1.4826 * group_median(off, lab[ok], n_labels), nan=0.0)
+    rms2 = np.clip(w[:, 0], 0.0, None)
+    extent = 2.0 * np.sqrt(np.clip(w[:, 2], 0.0, None))
+    return ReliefTerms(cnt, rms2, noise, extent)
+
+
+def relief_from_terms(t: ReliefTerms, max_noise_m: float | None = None):
+    """(ratio, relief_m, noise_m, extent_m) of :func:`relief_ratio` from its terms."""
+    noise = t.noise_m.copy()
     if max_noise_m is not None:
         noise = np.minimum(noise, max_noise_m)
-    rms2 = np.clip(w[:, 0], 0.0, None)
+    rms2, extent, cnt = t.rms2_m2, t.extent_m.copy(), t.count
     relief = np.sqrt(np.clip(rms2 - noise**2, 0.0, None))
-    extent = 2.0 * np.sqrt(np.clip(w[:, 2], 0.0, None))
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(extent > 0, relief / extent, np.nan)
     bad = cnt < 3
