@@ -127,7 +127,11 @@ def run_one(spec: dict) -> dict:
     """Segment + evaluate one site with one method (runs inside the worker process)."""
     import pandas as pd
 
-    from jointmap.evaluate.metrics import evaluate_segmentation, match_planes
+    from jointmap.evaluate.metrics import (
+        evaluate_segmentation,
+        match_planes,
+        orientation_errors_deg,
+    )
     from jointmap.ingest import flag_outliers
     from jointmap.io.cloud import read_cloud
     from jointmap.segment.baselines import segment_with
@@ -161,6 +165,21 @@ def run_one(spec: dict) -> dict:
         m["trace_ratio_median"] = float(
             np.median(b["trace_length_m"].to_numpy() / a["trace_length_m"].to_numpy())
         )
+        de, dde = orientation_errors_deg(
+            b["dip"].to_numpy(float),
+            b["dip_direction"].to_numpy(float),
+            a["dip"].to_numpy(float),
+            a["dip_direction"].to_numpy(float),
+        )
+        tl = a["trace_length_m"].to_numpy(float)
+        # per match, for the head-to-head table (facets that two methods both match)
+        m["matches"] = {
+            "facet_id": [int(f) for f in mt.facet_id],
+            "iou": [float(x) for x in mt.iou],
+            "dip_err": [float(x) for x in de],
+            "dd_err": [float(x) for x in dde],
+            "trace_rel": [float(x) for x in np.abs(b["trace_length_m"].to_numpy() - tl) / tl],
+        }
     m["wall_s"] = wall
     m["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     m["n_points_run"] = int(keep.sum())
@@ -269,6 +288,42 @@ def mean_rows(rows, by_method=True):
             avg[key] = f"{np.mean(v):.1f}" if v else "?"
         out.append((f"mean of {len(ms)}", method, avg))
     return out
+
+
+def head_to_head(rows, peer: str) -> str:
+    """Ours against ``peer`` on the facets both match (per site, then pooled): the
+    orientation, trace and IoU columns of the main table are over each method's own
+    matches, and a method that finds only the large, clean facets scores well there."""
+    by_site: dict[str, dict[str, dict]] = {}
+    for site, method, m in rows:
+        if "error" not in m and "matches" in m and method in ("jointmap", peer):
+            by_site.setdefault(site, {})[method] = m["matches"]
+    pooled = {k: {"jointmap": [], peer: []} for k in ("iou", "dip_err", "dd_err", "trace_rel")}
+    n_common = 0
+    for ms in by_site.values():
+        if len(ms) < 2:
+            continue
+        common = sorted(set(ms["jointmap"]["facet_id"]) & set(ms[peer]["facet_id"]))
+        n_common += len(common)
+        for meth in ("jointmap", peer):
+            pos = {f: i for i, f in enumerate(ms[meth]["facet_id"])}
+            for k in pooled:
+                pooled[k][meth] += [ms[meth][k][pos[f]] for f in common]
+    if not n_common:
+        return f"No facet matched by both jointmap and {peer}."
+    out = [
+        f"{n_common} facets matched by both, pooled over {len(by_site)} sites.",
+        "",
+        "| method | mean IoU | dip RMSE ° | dip dir. RMSE ° | trace err. |",
+        "|---|---|---|---|---|",
+    ]
+    for meth in ("jointmap", peer):
+        iou = np.mean(pooled["iou"][meth])
+        dip = np.sqrt(np.mean(np.square(pooled["dip_err"][meth])))
+        dd = np.sqrt(np.mean(np.square(pooled["dd_err"][meth])))
+        tr = np.mean(pooled["trace_rel"][meth])
+        out.append(f"| {meth} | {iou:.3f} | {dip:.2f} | {dd:.2f} | {tr:.1%} |")
+    return "\n".join(out)
 
 
 def target_table(avg: dict) -> str:
@@ -422,6 +477,9 @@ def main(argv=None) -> int:
     if baselines:
         md += ["## Baselines per site", "", acc_table([r for r in rows if r[1] != "jointmap"])]
         md += [""]
+    if "cloudcompare" in baselines:
+        md += ["## Head to head with CloudCompare on the facets both match", ""]
+        md += [head_to_head(rows, "cloudcompare"), ""]
     if robust:
         rr = []
         sc, seed = scen[0], seeds[0]
