@@ -402,6 +402,12 @@ properties:
         maximum: 100
         default: 6.0
         description: PCA radius / median spacing
+      normal_shift_share:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.5
+        description: share of the k nearest neighbours whose neighbourhood a non-planar point may take (0 = off)
       curvature_max:
         type: number
         exclusiveMinimum: 0

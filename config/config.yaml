@@ -120,6 +120,8 @@ segment:
   voxel_spacings: 2.0            # working voxel edge / s (thinning for speed, averages noise)
   max_working_points: 800000     # voxel grows until the working set is at most this large
   normal_radius_spacings: 6.0    # PCA neighbourhood radius / s (k derived from it, 10-48)
+  normal_shift_share: 0.5        # non-planar points (near edges) take the least curved
+                                 #   neighbourhood among this share of their k nearest (0: off)
   curvature_max: 0.02            # planar if change of curvature below max(this, 2x median)
   kde_cone_deg: 4.0              # pole-density smoothing cone for set detection (deg)
   peak_separation_deg: 12.0      # two set peaks closer than this are one set (deg)

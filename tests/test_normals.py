@@ -99,3 +99,34 @@ def test_pca_degenerate_neighbourhood_is_nan():
         local_geometry(xyz, k=2)
     with pytest.raises(ValueError, match="xyz"):
         local_geometry(np.zeros((5, 2)), k=3)
+
+
+def test_shift_neighbourhoods_gives_edge_points_the_normal_of_their_own_face():
+    from jointmap.segment.normals import local_geometry, shift_neighbourhoods
+
+    rng = np.random.default_rng(2)
+    s = 0.02
+    g = np.arange(s / 2, 1.0, s)
+    a, b = np.meshgrid(g, g)
+    floor = np.c_[a.ravel(), b.ravel(), np.zeros(a.size)]  # z = 0, x > 0
+    wall = np.c_[np.zeros(a.size), b.ravel(), a.ravel()]  # x = 0, z > 0
+    xyz = np.r_[floor, wall] + rng.normal(0, 0.0005, (2 * a.size, 3))
+    truth = np.r_[np.tile([0.0, 0.0, 1.0], (a.size, 1)), np.tile([1.0, 0.0, 0.0], (a.size, 1))]
+    geo = local_geometry(xyz, k=28)
+    flat = geo.curvature <= 0.02
+    sh = shift_neighbourhoods(xyz, geo, n_shift=14, only=~flat)
+
+    def err_deg(n):
+        return np.degrees(np.arccos(np.clip(np.abs(np.sum(n * truth, axis=1)), 0, 1)))
+
+    near = np.maximum(xyz[:, 0], xyz[:, 2]) < 0.04  # two rows each side of the edge
+    before, after = err_deg(geo.normals), err_deg(sh.normals)
+    assert np.median(before[near]) > 10.0  # straddling neighbourhoods: tilted
+    assert np.median(after[near]) < 3.0  # edge points now see their own face
+    assert np.mean(after[near] < 3.0) > 0.7
+    assert np.mean(sh.curvature[near] <= 0.02) > 0.8
+    # planar points keep their own neighbourhood; lists are unchanged
+    assert np.array_equal(sh.normals[flat], geo.normals[flat])
+    assert sh.knn_idx is geo.knn_idx
+    # n_shift 1: unchanged
+    assert shift_neighbourhoods(xyz, geo, n_shift=1) is geo

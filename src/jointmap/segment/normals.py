@@ -20,6 +20,7 @@ __all__ = [
     "median_spacing_m",
     "voxel_downsample",
     "local_geometry",
+    "shift_neighbourhoods",
 ]
 
 logger = logging.getLogger(__name__)
@@ -218,3 +219,62 @@ def local_geometry(xyz: np.ndarray, *, k: int, workers: int = -1) -> LocalGeomet
         "local geometry: %d points, k=%d, %d degenerate neighbourhoods", m, k, int((~fin).sum())
     )
     return LocalGeometry(normals, curv, plan, sig, idx, dist)
+
+
+def shift_neighbourhoods(
+    xyz: np.ndarray,
+    geo: LocalGeometry,
+    *,
+    n_shift: int,
+    tol_sigmas: float = 3.0,
+    only: np.ndarray | None = None,
+) -> LocalGeometry:
+    """Normals near edges from the least curved neighbourhood that still holds the point.
+
+    A point within one neighbourhood radius of an edge has a neighbourhood that straddles
+    the edge: its normal is tilted and its curvature high, so small exposures lose most of
+    their points. Each point takes instead the normal, curvature and scatter of the
+    neighbourhood of one of its ``n_shift`` nearest neighbours (itself included): the one
+    with the lowest curvature among those whose plane passes within ``tol_sigmas`` times
+    their scatter of the point ("neighbourhood shifting": the neighbourhood of a nearby
+    interior point is used, not one centred on the point).
+
+    Parameters
+    ----------
+    xyz : (M, 3) ndarray
+    geo : LocalGeometry
+        From :func:`local_geometry` on ``xyz``.
+    n_shift : int
+        Candidate neighbourhoods per point (>= 1; 1 returns ``geo`` unchanged).
+    only : (M,) bool ndarray, optional
+        Points that may shift (e.g. the non-planar ones); the others keep their own.
+
+    Returns
+    -------
+    LocalGeometry
+        Same neighbour lists; normals, curvature, planarity and sigma replaced.
+    """
+    xyz = _check_xyz(xyz)
+    m_sh = int(min(n_shift, geo.knn_idx.shape[1]))
+    if m_sh <= 1 or len(xyz) == 0:
+        return geo
+    normals = geo.normals.copy()
+    curv = geo.curvature.copy()
+    plan = geo.planarity.copy()
+    sig = geo.sigma_m.copy()
+    c_all = np.where(np.isfinite(geo.curvature), geo.curvature, np.inf)
+    n_all = np.nan_to_num(geo.normals)
+    pts = np.arange(len(xyz)) if only is None else np.flatnonzero(only)
+    for s in range(0, len(pts), _CHUNK):
+        ii = pts[s : s + _CHUNK]
+        nb = geo.knn_idx[ii, :m_sh].astype(np.int64)
+        off = np.abs(np.einsum("nkj,nkj->nk", n_all[nb], xyz[ii, None, :] - xyz[nb]))
+        tol = tol_sigmas * np.nan_to_num(geo.sigma_m[nb], nan=0.0)
+        c = np.where(off <= tol, c_all[nb], np.inf)
+        c[:, 0] = c_all[ii]  # the point's own neighbourhood always holds it
+        best = nb[np.arange(len(ii)), np.argmin(c, axis=1)]
+        normals[ii] = geo.normals[best]
+        curv[ii] = geo.curvature[best]
+        plan[ii] = geo.planarity[best]
+        sig[ii] = geo.sigma_m[best]
+    return LocalGeometry(normals, curv, plan, sig, geo.knn_idx, geo.knn_dist_m)

@@ -64,7 +64,12 @@ from jointmap.params.trace import (
     project_to_plane,
     trace_length_m,
 )
-from jointmap.segment.normals import local_geometry, median_spacing_m, voxel_downsample
+from jointmap.segment.normals import (
+    local_geometry,
+    median_spacing_m,
+    shift_neighbourhoods,
+    voxel_downsample,
+)
 from jointmap.segment.planes import (
     cloud_noise_m,
     connected_exposures,
@@ -234,6 +239,13 @@ class SegmentConfig:
         After merging, split a plane into the exposures that points of other surfaces
         (a crossing joint's trace strip, a step) separate
         (:func:`jointmap.segment.planes.split_at_barriers`); scan holes split nothing.
+    normal_shift_share : float
+        Points that are not locally planar (mostly those within a neighbourhood radius of an
+        edge) take the normal and curvature of the least curved neighbourhood, among those
+        of their ``normal_shift_share * k`` nearest neighbours, whose plane holds them
+        (:func:`jointmap.segment.normals.shift_neighbourhoods`); 0.5: the inner half of
+        the neighbourhood. 0 disables. Small facets, whose points are mostly near an
+        edge, keep their points.
     roi_grow : bool
         ROI-guided runs: grow each plane found inside the ROIs into the points outside
         them (:func:`jointmap.segment.planes.grow_beyond`: connected, within the plane's
@@ -324,6 +336,7 @@ class SegmentConfig:
     curved_merge_max_deg: float = 20.0
     split_at_crossings: bool = True
     roi_grow: bool = True
+    normal_shift_share: float = 0.5
     merge_distance_m: float | None = None
     min_plane_points: int = 200
     plane_max_relief_ratio: float = 0.015
@@ -378,6 +391,10 @@ class SegmentConfig:
             v = getattr(self, name)
             if v is not None and not (v > 0 if name == "tile_size_m" else v >= 0):
                 raise ValueError(f"SegmentConfig.{name} must be > 0 (overlap >= 0), got {v}")
+        if not 0 <= self.normal_shift_share <= 1:
+            raise ValueError(
+                f"SegmentConfig.normal_shift_share must be in [0, 1], got {self.normal_shift_share}"
+            )
         if not self.plane_max_relief_ratio >= 0:
             raise ValueError(
                 "SegmentConfig.plane_max_relief_ratio must be >= 0, got "
@@ -976,6 +993,14 @@ def segment_cloud(
         return fail("too_few_points", f"only {len(w)} working points after thinning")
     # ---- 2. normals ------------------------------------------------------------------
     geo = local_geometry(w, k=k)
+    n_shift = int(round(cfg.normal_shift_share * k))
+    if n_shift > 1:
+        # points next to an edge: the normal of a less curved neighbourhood that holds them
+        fin0 = np.isfinite(geo.normals[:, 0])
+        c0 = float(min(max(cfg.curvature_max, 2.0 * np.nanmedian(geo.curvature[fin0])), 0.1))
+        flat0 = fin0 & (geo.curvature <= c0)
+        geo = shift_neighbourhoods(w, geo, n_shift=n_shift, only=~flat0)
+        flags["n_shifted_normals"] = int((~flat0).sum())
     normals_out[act] = geo.normals[inv].astype(np.float32)
     fin_n = np.isfinite(geo.normals[:, 0])
     curv = geo.curvature
