@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import dataclasses
 import io
 import json
 import logging
@@ -83,7 +84,7 @@ DEFAULT_SITES = (
     "granite_steep:300000",
 )
 MODES = ("unguided", "labels", "perturbed", "labels_truth", "perturbed_truth",
-         "labels_truth_same_cap", "truth3d")  # fmt: skip
+         "labels_truth_same_cap", "labels_nogrow", "truth3d")  # fmt: skip
 MODE_NAMES = {
     "unguided": "unguided",
     "labels": "guided, labels",
@@ -91,9 +92,11 @@ MODE_NAMES = {
     "labels_truth": "guided, labels, true cameras",
     "perturbed_truth": "guided, perturbed, true cameras",
     "labels_truth_same_cap": "guided, labels, true cameras, same cap",
+    "labels_nogrow": "guided, labels, planes not grown beyond the ROIs",
     "truth3d": "guided, 3D truth boxes",
 }
-COLS = ["recall", "mean_iou", "dip_rmse_deg", "dip_direction_rmse_deg", "spacing_rel_error"]
+COLS = ["recall", "precision", "mean_iou", "iou_common", "n_common", "dip_rmse_deg",
+        "dip_direction_rmse_deg", "spacing_rel_error"]  # fmt: skip
 
 
 def prepare(scenario: str, n_points: int, seed: int, n_images: int, w: int, h: int) -> Path:
@@ -147,8 +150,10 @@ class Site:
     def local(self) -> np.ndarray:
         return self.xyz - self.xyz.min(axis=0)
 
-    def segment(self, rois=None, *, same_cap: bool = False, profile: bool = False) -> dict:
-        from jointmap.evaluate.metrics import evaluate_segmentation
+    def segment(
+        self, rois=None, *, same_cap: bool = False, grow: bool = True, profile: bool = False
+    ) -> dict:
+        from jointmap.evaluate.metrics import evaluate_segmentation, match_planes
         from jointmap.segment import segment_cloud
         from jointmap.segment.pipeline import SegmentConfig
         from jointmap.segment.stage import guided_config
@@ -159,6 +164,7 @@ class Site:
             n_active = int(np.unique(np.concatenate(rois)).size) if rois else 0
             if not same_cap:
                 cfg = guided_config(cfg, n_active, len(self.xyz))
+            cfg = dataclasses.replace(cfg, roi_grow=grow)
         prof = cProfile.Profile() if profile else None
         t0, c0 = time.perf_counter(), time.process_time()
         if prof:
@@ -169,6 +175,16 @@ class Site:
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         m = evaluate_segmentation(self.fid, res.plane_id, self.tf, res.planes, self.ts, res.sets)
         out = {k: m.get(k, np.nan) for k in COLS}
+        mt = match_planes(self.fid, res.plane_id)
+        tf = self.tf.set_index("facet_id")
+        big = {
+            int(f)
+            for f, n in mt.facet_sizes.items()
+            if n >= 200 and f in tf.index and tf.loc[f, "set_id"] >= 0
+        }
+        out["_matches"] = {
+            int(f): float(i) for f, i in zip(mt.facet_id, mt.iou, strict=True) if int(f) in big
+        }
         out.update(
             segment_wall_s=wall,
             segment_cpu_s=cpu,
@@ -347,7 +363,12 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
             if not rois:
                 row["note"] = "no ROI: unguided fallback"
                 rois = None
-            r = site.segment(rois, same_cap=mode.endswith("same_cap"), profile=prof)
+            r = site.segment(
+                rois,
+                same_cap=mode.endswith("same_cap"),
+                grow=not mode.endswith("nogrow"),
+                profile=prof,
+            )
         if "_profile" in r:
             profiles.append(f"### {spec}, {row['mode']}\n\n```\n{r.pop('_profile')}```\n")
         row.update(r)
@@ -358,6 +379,14 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
         if unguided and "segment_cpu_s" in r:
             r["seg_speedup_cpu"] = unguided[0]["segment_cpu_s"] / r["segment_cpu_s"]
             r["seg_speedup_wall"] = unguided[0]["segment_wall_s"] / r["segment_wall_s"]
+        if unguided and "_matches" in r:
+            # mean IoU over the set facets that this mode and the unguided run both match
+            mu, mr = unguided[0]["_matches"], r["_matches"]
+            common = sorted(set(mu) & set(mr))
+            r["n_common"] = len(common)
+            r["iou_common"] = float(np.mean([mr[f] for f in common])) if common else np.nan
+    for r in rows:
+        r.pop("_matches", None)
     return rows, reg, profiles
 
 
@@ -412,7 +441,10 @@ def main(argv=None) -> int:
         "Times: segmentation + parameters (segment_cloud), wall and process CPU s (all "
         "threads); seg_speedup = unguided / guided. roi_share: share of the (outlier-free) "
         "cloud inside at least one ROI; n_working / voxel_m: the working set segment_cloud "
-        "thinned the active points to.",
+        "thinned the active points to. iou_common / n_common: mean IoU over the set facets "
+        "(>= 200 points) that the mode and the unguided run both match, and their number "
+        "(mean_iou is over each mode's own matches). Guided planes grow beyond the ROIs "
+        "(segment.roi_grow) except in the 'not grown' mode.",
         "",
         "## Image path per site (sfm + register, labels)",
         "",
