@@ -99,3 +99,22 @@ def test_guided_planes_grow_beyond_the_roi_edge_to_the_whole_exposure(cloud):
     assert (grown.roi_id[took] == -1).all()
     assert np.isfinite(grown.normals[took]).all()
     assert "n_grown_beyond_rois" not in cut.flags
+
+
+def test_two_rois_on_one_exposure_grow_into_one_plane(cloud):
+    # each plane of sets 0 and 1 in two ROIs, its western and eastern thirds: the two
+    # pieces grow into the middle third, meet and merge into one plane
+    cfg = SegmentConfig(max_working_points=20_000)
+    set_of_point = np.where(cloud.label >= 0, cloud.set_of_plane[np.maximum(cloud.label, 0)], -1)
+    rois, planes = [], []
+    for p in np.unique(cloud.label[(set_of_point >= 0) & (set_of_point <= 1)]):
+        idx = np.flatnonzero(cloud.label == p)
+        x = cloud.xyz[idx, 0]
+        lo, hi = np.quantile(x, [1 / 3, 2 / 3])
+        rois += [idx[x < lo], idx[x > hi]]
+        planes.append(int(p))
+    n_act = len(np.unique(np.concatenate(rois)))
+    res = segment_cloud(cloud.xyz, rois=rois, config=guided_config(cfg, n_act, len(cloud.xyz)))
+    assert res.flags["n_merged_grown"] >= len(planes) - 1
+    for p in planes:
+        assert _best_share(res, cloud, p) >= 0.95

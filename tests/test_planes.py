@@ -504,7 +504,7 @@ def test_grow_beyond_follows_the_plane_and_stops_at_gaps_and_other_surfaces():
     wy, wzz = np.meshgrid(g[:50], wz)
     wall = np.c_[np.full(wy.size, 1.5), wy.ravel(), wzz.ravel()]
     cand = np.r_[near, far, wall]
-    lab, nrm = grow_beyond(
+    lab, nrm, _, _ = grow_beyond(
         seeds,
         np.zeros(len(seeds), np.int64),
         cand,
@@ -526,7 +526,7 @@ def test_grow_beyond_follows_the_plane_and_stops_at_gaps_and_other_surfaces():
     assert np.allclose(np.abs(nrm[ok, 2]), 1.0, atol=0.02)
     assert np.isnan(nrm[~ok]).all()
     # no labelled seed: nothing grows
-    lab0, _ = grow_beyond(
+    lab0, _, _, _ = grow_beyond(
         seeds, np.full(len(seeds), -1), cand, np.array([[0.0, 0.0, 1.0]]), np.array([0.0]),
         np.array([0.005]), voxel_m=s, radius_m=2.5 * s, max_angle_deg=10.0,
     )  # fmt: skip

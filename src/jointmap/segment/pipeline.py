@@ -637,6 +637,42 @@ class _WavyContinuation:
         return bool(ev[2] > 0 and relief / (2.0 * np.sqrt(ev[2])) <= self.max_ratio)
 
 
+def _merge_coplanar_pairs(p, lab, pn, pd_, band, pairs, max_angle_deg):
+    """Merge plane pairs within ``max_angle_deg`` whose union's least-squares plane keeps
+    90 % of each side's points within the wider band; returns (labels, merges)."""
+    if len(pairs) == 0:
+        return lab, 0
+    uf = _UnionFind(len(pn))
+    cos_m = np.cos(np.radians(max_angle_deg))
+    order = np.argsort(lab, kind="stable")
+    ls = lab[order]
+    n_m = 0
+    for a, b in pairs:
+        a, b = int(a), int(b)
+        if uf.find(a) == uf.find(b) or not (np.isfinite(pn[a, 0]) and np.isfinite(pn[b, 0])):
+            continue
+        if abs(pn[a] @ pn[b]) < cos_m:
+            continue
+        ia = order[np.searchsorted(ls, a) : np.searchsorted(ls, a, side="right")]
+        ib = order[np.searchsorted(ls, b) : np.searchsorted(ls, b, side="right")]
+        ia = ia[:: max(1, len(ia) // 5000)]
+        ib = ib[:: max(1, len(ib) // 5000)]
+        f = fit_plane_lsq(p[np.concatenate([ia, ib])])
+        if f is None:
+            continue
+        tol = max(band[a], band[b])
+        if (
+            np.mean(np.abs(p[ia] @ f.normal + f.d) <= tol) > 0.9
+            and np.mean(np.abs(p[ib] @ f.normal + f.d) <= tol) > 0.9
+        ):
+            uf.union(a, b)
+            n_m += 1
+    if n_m:
+        root = np.array([uf.find(i) for i in range(len(pn))])
+        lab = np.where(lab >= 0, root[np.maximum(lab, 0)], -1)
+    return lab, n_m
+
+
 def _extract_plane(w, normals, rest, *, thr, band_max, cos_agree, cfg, rng):
     """Dominant plane of the working points ``rest``: MSAC, then least squares on points
     within a band that adapts to the plane's own scatter (waviness, noise).
@@ -1206,7 +1242,7 @@ def segment_cloud(
         out_idx = np.flatnonzero(~active & finite)
         if len(out_idx):
             t_g = time.perf_counter()
-            g_lab, g_nrm = grow_beyond(
+            g_lab, g_nrm, g_pairs, g_cnt = grow_beyond(
                 w,
                 wl,
                 xyz[out_idx] - origin,
@@ -1228,6 +1264,15 @@ def segment_cloud(
             good = np.isfinite(pn2[:, 0])
             pn[good], pd_[good] = pn2[good], pd2[good]
             flags["n_grown_beyond_rois"] = int(len(ext))
+            # pieces of one exposure that two ROIs cut apart meet where they grew
+            lab, n_gm = _merge_coplanar_pairs(
+                p, lab, pn, pd_, band_f, g_pairs[g_cnt >= 3], cfg.merge_angle_deg
+            )
+            flags["n_merged_grown"] = n_gm
+            if n_gm:
+                pn2, pd2, cen, rms, cntp = moments_fit(p, lab, n_pl)
+                good = np.isfinite(pn2[:, 0])
+                pn[good], pd_[good] = pn2[good], pd2[good]
             logger.info(
                 "guided: planes grown by %d points outside the ROIs (%.1f s)",
                 len(ext),

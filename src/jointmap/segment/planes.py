@@ -323,7 +323,7 @@ def grow_beyond(
     max_angle_deg: float,
     k: int = 16,
     max_rounds: int = 2000,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Grow planes from labelled seed points into a second point set (the points outside
     the ROIs of a guided run).
 
@@ -351,6 +351,9 @@ def grow_beyond(
     normals : (C, 3) float ndarray
         The voxel normal of each point that joined a plane (oriented like the plane), NaN
         elsewhere.
+    pairs, n_contacts : (K, 2), (K,) int ndarrays
+        Planes (a < b) whose grown voxels met, and how many voxel contacts each pair has
+        (two pieces of one exposure that two ROIs cut apart meet here).
     """
     n_c = len(cand_xyz_m)
     out = np.full(n_c, -1, np.int64)
@@ -358,7 +361,7 @@ def grow_beyond(
     lab_s = np.asarray(seed_plane)
     sel = lab_s >= 0
     if n_c == 0 or not sel.any() or len(plane_n) == 0:
-        return out, nrm_out
+        return out, nrm_out, np.empty((0, 2), np.int64), np.empty(0, np.int64)
     from jointmap.segment.normals import voxel_downsample
 
     cw, cinv, _ = voxel_downsample(np.asarray(cand_xyz_m, np.float64), voxel_m)
@@ -390,6 +393,7 @@ def grow_beyond(
     lab_v[j[ok]] = lab0[ok]
     front = j[ok]
     rounds = 0
+    contacts: list[np.ndarray] = []
     while len(front) and rounds < max_rounds:
         rounds += 1
         nbl = tree_c.query_ball_point(cw[front], radius_m, workers=-1, return_sorted=False)
@@ -398,6 +402,9 @@ def grow_beyond(
             break
         src = np.repeat(front, lens)
         dst = np.fromiter((i for x in nbl for i in x), np.int64, int(lens.sum()))
+        other = (lab_v[dst] >= 0) & (lab_v[dst] != lab_v[src])
+        if other.any():
+            contacts.append(np.sort(np.c_[lab_v[src[other]], lab_v[dst[other]]], axis=1))
         new = lab_v[dst] < 0
         src, dst = src[new], dst[new]
         if len(dst) == 0:
@@ -427,7 +434,11 @@ def grow_beyond(
         len(np.unique(lab_v[lab_v >= 0])),
         rounds,
     )
-    return out, nrm_out
+    if contacts:
+        pairs, n_contact = np.unique(np.concatenate(contacts), axis=0, return_counts=True)
+    else:
+        pairs, n_contact = np.empty((0, 2), np.int64), np.empty(0, np.int64)
+    return out, nrm_out, pairs, n_contact
 
 
 def drop_stray_parts(
