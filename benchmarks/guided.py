@@ -95,7 +95,8 @@ MODE_NAMES = {
     "labels_nogrow": "guided, labels, planes not grown beyond the ROIs",
     "truth3d": "guided, 3D truth boxes",
 }
-COLS = ["recall", "precision", "mean_iou", "iou_common", "n_common", "dip_rmse_deg",
+COLS = ["recall", "precision", "mean_iou", "iou_common", "iou_common_unguided", "n_common",
+        "dip_rmse_deg",
         "dip_direction_rmse_deg", "spacing_rel_error"]  # fmt: skip
 
 
@@ -385,6 +386,7 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
             common = sorted(set(mu) & set(mr))
             r["n_common"] = len(common)
             r["iou_common"] = float(np.mean([mr[f] for f in common])) if common else np.nan
+            r["iou_common_unguided"] = float(np.mean([mu[f] for f in common])) if common else np.nan
     for r in rows:
         r.pop("_matches", None)
     return rows, reg, profiles
@@ -441,8 +443,9 @@ def main(argv=None) -> int:
         "Times: segmentation + parameters (segment_cloud), wall and process CPU s (all "
         "threads); seg_speedup = unguided / guided. roi_share: share of the (outlier-free) "
         "cloud inside at least one ROI; n_working / voxel_m: the working set segment_cloud "
-        "thinned the active points to. iou_common / n_common: mean IoU over the set facets "
-        "(>= 200 points) that the mode and the unguided run both match, and their number "
+        "thinned the active points to. iou_common / iou_common_unguided / n_common: mean IoU "
+        "of this mode and of the unguided run over the set facets (>= 200 points) that both "
+        "match, and their number "
         "(mean_iou is over each mode's own matches). Guided planes grow beyond the ROIs "
         "(segment.roi_grow) except in the 'not grown' mode.",
         "",
