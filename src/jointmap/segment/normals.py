@@ -228,6 +228,7 @@ def shift_neighbourhoods(
     n_shift: int,
     tol_sigmas: float = 3.0,
     only: np.ndarray | None = None,
+    max_curvature: float = np.inf,
 ) -> LocalGeometry:
     """Normals near edges from the least curved neighbourhood that still holds the point.
 
@@ -235,9 +236,10 @@ def shift_neighbourhoods(
     the edge: its normal is tilted and its curvature high, so small exposures lose most of
     their points. Each point takes instead the normal, curvature and scatter of the
     neighbourhood of one of its ``n_shift`` nearest neighbours (itself included): the one
-    with the lowest curvature among those whose plane passes within ``tol_sigmas`` times
-    their scatter of the point ("neighbourhood shifting": the neighbourhood of a nearby
-    interior point is used, not one centred on the point).
+    with the lowest curvature among those at most ``max_curvature`` curved whose plane
+    passes within ``tol_sigmas`` times their scatter of the point ("neighbourhood
+    shifting": the neighbourhood of a nearby interior point is used, not one centred on
+    the point).
 
     Parameters
     ----------
@@ -248,6 +250,9 @@ def shift_neighbourhoods(
         Candidate neighbourhoods per point (>= 1; 1 returns ``geo`` unchanged).
     only : (M,) bool ndarray, optional
         Points that may shift (e.g. the non-planar ones); the others keep their own.
+    max_curvature : float
+        Only neighbourhoods at most this curved are lent (the planar ones): a point of a
+        narrow groove or step borrows no plane from a neighbourhood that straddles it.
 
     Returns
     -------
@@ -263,6 +268,7 @@ def shift_neighbourhoods(
     plan = geo.planarity.copy()
     sig = geo.sigma_m.copy()
     c_all = np.where(np.isfinite(geo.curvature), geo.curvature, np.inf)
+    c_lend = np.where(c_all <= max_curvature, c_all, np.inf)
     n_all = np.nan_to_num(geo.normals)
     pts = np.arange(len(xyz)) if only is None else np.flatnonzero(only)
     for s in range(0, len(pts), _CHUNK):
@@ -270,7 +276,7 @@ def shift_neighbourhoods(
         nb = geo.knn_idx[ii, :m_sh].astype(np.int64)
         off = np.abs(np.einsum("nkj,nkj->nk", n_all[nb], xyz[ii, None, :] - xyz[nb]))
         tol = tol_sigmas * np.nan_to_num(geo.sigma_m[nb], nan=0.0)
-        c = np.where(off <= tol, c_all[nb], np.inf)
+        c = np.where(off <= tol, c_lend[nb], np.inf)
         c[:, 0] = c_all[ii]  # the point's own neighbourhood always holds it
         best = nb[np.arange(len(ii)), np.argmin(c, axis=1)]
         normals[ii] = geo.normals[best]

@@ -1030,12 +1030,18 @@ def segment_cloud(
     # ---- 2. normals ------------------------------------------------------------------
     geo = local_geometry(w, k=k)
     n_shift = int(round(cfg.normal_shift_share * k))
+    # non-planar points before any shift: they mark crossing surfaces (split_at_barriers)
+    fin0 = np.isfinite(geo.normals[:, 0])
+    c0 = float(
+        min(
+            max(cfg.curvature_max, 2.0 * np.nanmedian(geo.curvature[fin0]) if fin0.any() else 0.0),
+            0.1,
+        )
+    )
+    flat0 = fin0 & (geo.curvature <= c0)
     if n_shift > 1:
         # points next to an edge: the normal of a less curved neighbourhood that holds them
-        fin0 = np.isfinite(geo.normals[:, 0])
-        c0 = float(min(max(cfg.curvature_max, 2.0 * np.nanmedian(geo.curvature[fin0])), 0.1))
-        flat0 = fin0 & (geo.curvature <= c0)
-        geo = shift_neighbourhoods(w, geo, n_shift=n_shift, only=~flat0)
+        geo = shift_neighbourhoods(w, geo, n_shift=n_shift, only=~flat0, max_curvature=c0)
         flags["n_shifted_normals"] = int((~flat0).sum())
     normals_out[act] = geo.normals[inv].astype(np.float32)
     fin_n = np.isfinite(geo.normals[:, 0])
@@ -1224,7 +1230,7 @@ def segment_cloud(
             n_pl,
             geo.knn_idx,
             geo.knn_dist_m,
-            (wl >= 0) | ~planar,
+            (wl >= 0) | ~flat0,
             radius_m=r_conn,
             min_size=min_work,
         )
