@@ -466,7 +466,7 @@ def drop_stray_parts(
         Plane per point, -1 none.
     n_planes : int
     cell_m : float
-        Cell edge, metres (the working voxel: the scale at which exposures are connected).
+        Cell edge, metres (the pipeline uses the working graph's connection radius).
 
     Returns
     -------
