@@ -40,7 +40,12 @@ def test_labels_mode_pipeline(tmp_path_factory):
     labels = read_cloud(out / "segment" / "labels.laz")
     inside = np.zeros(len(labels.xyz), bool)
     inside[members["point_id"].to_numpy(np.int64)] = True
-    assert (labels.dims["plane_id"][~inside] == -1).all()  # nothing segmented outside ROIs
+    pid = labels.dims["plane_id"]
+    # planes are found inside the ROIs only; a plane may continue beyond an ROI's edge
+    # (segment.roi_grow), and the points it takes there keep roi_id -1
+    planes_inside = set(np.unique(pid[inside & (pid >= 0)]).tolist())
+    assert set(np.unique(pid[~inside & (pid >= 0)]).tolist()) <= planes_inside
+    assert (labels.dims["roi_id"][~inside] == -1).all()
     assert (labels.dims["roi_id"][inside] >= 0).all()
     m = json.loads((out / "evaluate" / "metrics.json").read_text())
     assert m["n_matches"] > 0
