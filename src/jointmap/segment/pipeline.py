@@ -654,6 +654,27 @@ class _WavyContinuation:
         return bool(ev[2] > 0 and relief / (2.0 * np.sqrt(ev[2])) <= self.max_ratio)
 
 
+def _union_coplanar(xyz, ia, ib, tol) -> bool:
+    """True when the least-squares plane of two point groups (each thinned to about 5000
+    points) keeps more than 90 % of each group within ``tol``: the merge test of touching
+    coplanar pieces."""
+    ia = ia[:: max(1, len(ia) // 5000)]
+    ib = ib[:: max(1, len(ib) // 5000)]
+    f = fit_plane_lsq(xyz[np.concatenate([ia, ib])])
+    if f is None:
+        return False
+    ra = np.abs(xyz[ia] @ f.normal + f.d)
+    rb = np.abs(xyz[ib] @ f.normal + f.d)
+    return bool(np.mean(ra <= tol) > 0.9 and np.mean(rb <= tol) > 0.9)
+
+
+def _curvature_threshold(curvature, finite, cfg) -> float:
+    """Planarity threshold on the change of curvature: max(curvature_max, 2 x the median),
+    at most 0.1."""
+    med = 2.0 * np.nanmedian(curvature[finite]) if finite.any() else 0.0
+    return float(min(max(cfg.curvature_max, med), 0.1))
+
+
 def _merge_coplanar_pairs(p, lab, pn, pd_, band, pairs, max_angle_deg):
     """Merge plane pairs within ``max_angle_deg`` whose union's least-squares plane keeps
     90 % of each side's points within the wider band; returns (labels, merges)."""
@@ -672,16 +693,7 @@ def _merge_coplanar_pairs(p, lab, pn, pd_, band, pairs, max_angle_deg):
             continue
         ia = order[np.searchsorted(ls, a) : np.searchsorted(ls, a, side="right")]
         ib = order[np.searchsorted(ls, b) : np.searchsorted(ls, b, side="right")]
-        ia = ia[:: max(1, len(ia) // 5000)]
-        ib = ib[:: max(1, len(ib) // 5000)]
-        f = fit_plane_lsq(p[np.concatenate([ia, ib])])
-        if f is None:
-            continue
-        tol = max(band[a], band[b])
-        if (
-            np.mean(np.abs(p[ia] @ f.normal + f.d) <= tol) > 0.9
-            and np.mean(np.abs(p[ib] @ f.normal + f.d) <= tol) > 0.9
-        ):
+        if _union_coplanar(p, ia, ib, max(band[a], band[b])):
             uf.union(a, b)
             n_m += 1
     if n_m:
@@ -1032,12 +1044,7 @@ def segment_cloud(
     n_shift = int(round(cfg.normal_shift_share * k))
     # non-planar points before any shift: they mark crossing surfaces (split_at_barriers)
     fin0 = np.isfinite(geo.normals[:, 0])
-    c0 = float(
-        min(
-            max(cfg.curvature_max, 2.0 * np.nanmedian(geo.curvature[fin0]) if fin0.any() else 0.0),
-            0.1,
-        )
-    )
+    c0 = _curvature_threshold(geo.curvature, fin0, cfg)
     flat0 = fin0 & (geo.curvature <= c0)
     if n_shift > 1:
         # points next to an edge: the normal of a less curved neighbourhood that holds them
@@ -1046,9 +1053,7 @@ def segment_cloud(
     normals_out[act] = geo.normals[inv].astype(np.float32)
     fin_n = np.isfinite(geo.normals[:, 0])
     curv = geo.curvature
-    cthr = float(
-        min(max(cfg.curvature_max, 2.0 * np.nanmedian(curv[fin_n]) if fin_n.any() else 0.0), 0.1)
-    )
+    cthr = _curvature_threshold(curv, fin_n, cfg)
     planar = fin_n & (curv <= cthr)
     flags.update(curvature_threshold=cthr, n_planar_working=int(planar.sum()))
     if planar.sum() < max(30, 0.01 * len(w)):
@@ -1174,16 +1179,7 @@ def segment_cloud(
         near = not (
             abs(pn[a] @ cen[b] + pd_[a]) > 2 * tol and abs(pn[b] @ cen[a] + pd_[b]) > 2 * tol
         )
-        ok = False
-        if near:
-            ia, ib = np.flatnonzero(wl == a), np.flatnonzero(wl == b)
-            ia = ia[:: max(1, len(ia) // 5000)]
-            ib = ib[:: max(1, len(ib) // 5000)]
-            f = fit_plane_lsq(w[np.concatenate([ia, ib])])
-            if f is not None:
-                ra = np.abs(w[ia] @ f.normal + f.d)
-                rb = np.abs(w[ib] @ f.normal + f.d)
-                ok = bool(np.mean(ra <= tol) > 0.9 and np.mean(rb <= tol) > 0.9)
+        ok = near and _union_coplanar(w, np.flatnonzero(wl == a), np.flatnonzero(wl == b), tol)
         if not ok and wavy is not None and uf.find(int(a)) != uf.find(int(b)):
             # a wavy joint's touching pieces: continuous across the contact, and the
             # union is still planar for its extent (relief ratio)

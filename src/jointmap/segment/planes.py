@@ -15,6 +15,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from jointmap.params.orientation import orient_upward
+from jointmap.segment.normals import voxel_downsample
 
 __all__ = [
     "PlaneFit",
@@ -362,8 +363,6 @@ def grow_beyond(
     sel = lab_s >= 0
     if n_c == 0 or not sel.any() or len(plane_n) == 0:
         return out, nrm_out, np.empty((0, 2), np.int64), np.empty(0, np.int64)
-    from jointmap.segment.normals import voxel_downsample
-
     cw, cinv, _ = voxel_downsample(np.asarray(cand_xyz_m, np.float64), voxel_m)
     lab_v = np.full(len(cw), -1, np.int64)
     nrm_v = np.full((len(cw), 3), np.nan)
