@@ -46,6 +46,10 @@ properties:
         maximum: 100
         default: 3.0
         description: standard deviations above the mean kNN distance that flag a point
+      outlier_keep_surface:
+        type: boolean
+        default: true
+        description: keep points above the threshold that lie on the surface of their neighbours
   sfm:
     type: object
     additionalProperties: false

@@ -22,8 +22,11 @@ ingest:
   # its outlier_k nearest neighbours exceeds the cloud mean by outlier_std_ratio standard
   # deviations. Flagged points are kept (classification 7, dim `outlier`), never deleted.
   # Raise outlier_std_ratio to flag fewer points on noisy scanners; outlier_k ~ 8-32.
+  # outlier_keep_surface: a point above the threshold whose neighbours form a surface it lies
+  # on is kept (the far and steeply viewed parts of a face are sparse, not outliers).
   outlier_k: 16
   outlier_std_ratio: 3.0
+  outlier_keep_surface: true
 
 sfm:
   # Structure from motion (pycolmap, CPU) of the site's photographs.

@@ -13,6 +13,7 @@ run_stage(
     snakemake.output.stats,
     outlier_k=cfg["outlier_k"],
     outlier_std_ratio=cfg["outlier_std_ratio"],
+    outlier_keep_surface=cfg.get("outlier_keep_surface", True),
     config=cfg,
     threads=snakemake.threads,
 )

@@ -36,7 +36,11 @@ def test_default_config_is_valid():
 
 def test_defaults_filled_for_missing_sections():
     cfg = validate_config({"sites": "s.tsv", "results": "r"})
-    assert cfg["ingest"] == {"outlier_k": 16, "outlier_std_ratio": 3.0}
+    assert cfg["ingest"] == {
+        "outlier_k": 16,
+        "outlier_std_ratio": 3.0,
+        "outlier_keep_surface": True,
+    }
     assert cfg["seed"] == 0
 
 

@@ -31,13 +31,18 @@ DEMO_IMAGES = 12
 def _cmd_ingest(args: argparse.Namespace) -> int:
     from jointmap.ingest import ingest_cloud
 
-    cfg = {"outlier_k": args.outlier_k, "outlier_std_ratio": args.outlier_std_ratio}
+    cfg = {
+        "outlier_k": args.outlier_k,
+        "outlier_std_ratio": args.outlier_std_ratio,
+        "outlier_keep_surface": args.outlier_keep_surface,
+    }
     stats = ingest_cloud(
         args.cloud,
         args.out_cloud,
         args.out_stats,
         outlier_k=args.outlier_k,
         outlier_std_ratio=args.outlier_std_ratio,
+        outlier_keep_surface=args.outlier_keep_surface,
         config=cfg,
         threads=args.threads,
     )
@@ -376,6 +381,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out-stats", required=True, help="output cloud_stats.parquet")
     q.add_argument("--outlier-k", type=_positive_int, default=16)
     q.add_argument("--outlier-std-ratio", type=float, default=3.0)
+    q.add_argument(
+        "--outlier-keep-surface",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="keep points above the threshold that lie on their neighbours' surface",
+    )
     q.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1)
     q.set_defaults(func=_cmd_ingest)
 

@@ -40,6 +40,7 @@ def ingest_cloud(
     *,
     outlier_k: int = 16,
     outlier_std_ratio: float = 3.0,
+    outlier_keep_surface: bool = True,
     config: Mapping | None = None,
     threads: int = 1,
 ) -> dict:
@@ -59,8 +60,12 @@ def ingest_cloud(
         Neighbours of the statistical outlier test (:func:`jointmap.ingest.flag_outliers`).
     outlier_std_ratio : float
         Threshold of the outlier test, in standard deviations (dimensionless).
+    outlier_keep_surface : bool
+        Keep points above the threshold that lie on the surface of their neighbours (the
+        sparse far or steeply viewed parts of a face;
+        :func:`jointmap.ingest.outliers.surface_points`).
     config : Mapping, optional
-        Configuration recorded (as a hash) in the provenance; defaults to the two outlier
+        Configuration recorded (as a hash) in the provenance; defaults to the outlier
         parameters.
     threads : int
         Threads for LAZ (de)compression and k-NN queries.
@@ -69,7 +74,9 @@ def ingest_cloud(
     -------
     stats : dict
         :func:`jointmap.ingest.cloud_stats` keys plus ``outlier_k``, ``outlier_std_ratio``,
-        ``outlier_threshold_m`` (mean k-NN distance above which points are flagged, m).
+        ``outlier_keep_surface``, ``outlier_threshold_m`` (mean k-NN distance above which
+        points are flagged, m) and ``outlier_n_kept_on_surface`` (points above it kept as
+        surface).
 
     Raises
     ------
@@ -78,12 +85,17 @@ def ingest_cloud(
     """
     t0 = time.perf_counter()
     cloud_path, out_cloud, out_stats = Path(cloud_path), Path(out_cloud), Path(out_stats)
-    params = {"outlier_k": int(outlier_k), "outlier_std_ratio": float(outlier_std_ratio)}
+    params = {
+        "outlier_k": int(outlier_k),
+        "outlier_std_ratio": float(outlier_std_ratio),
+        "outlier_keep_surface": bool(outlier_keep_surface),
+    }
     logger.info(
-        "ingest %s: outlier_k=%d outlier_std_ratio=%g threads=%d",
+        "ingest %s: outlier_k=%d outlier_std_ratio=%g outlier_keep_surface=%s threads=%d",
         cloud_path,
         outlier_k,
         outlier_std_ratio,
+        bool(outlier_keep_surface),
         threads,
     )
     cloud = read_cloud(cloud_path, threads=threads)
@@ -93,11 +105,20 @@ def ingest_cloud(
 
     tree = build_tree(cloud.xyz)
     sor = sor_outliers(
-        cloud.xyz, k=outlier_k, std_ratio=outlier_std_ratio, workers=threads, tree=tree
+        cloud.xyz,
+        k=outlier_k,
+        std_ratio=outlier_std_ratio,
+        workers=threads,
+        tree=tree,
+        keep_surface=outlier_keep_surface,
     )
     stats = cloud_stats(cloud.xyz, sor.outlier, crs_wkt=cloud.crs_wkt, workers=threads, tree=tree)
     del tree
-    stats.update(params, outlier_threshold_m=float(sor.threshold_m))
+    stats.update(
+        params,
+        outlier_threshold_m=float(sor.threshold_m),
+        outlier_n_kept_on_surface=int(sor.n_on_surface),
+    )
 
     dims = dict(cloud.dims)
     for name in ("point_id", "outlier"):

@@ -741,6 +741,24 @@ def _extract_plane(w, normals, rest, *, thr, band_max, cos_agree, cfg, rng):
     return nrm, float(dd), band, inl
 
 
+def density_scale(knn_dist_m: np.ndarray, n_ref: int = 4) -> np.ndarray:
+    """Local sparsity of each point, max(1, l_i / median l), with l_i the mean distance to
+    its ``n_ref`` nearest neighbours: 1 where the points are at least as dense as the
+    median, l_i / median l where they are sparser. Distances divided by it are in local
+    point spacings there, so one connection radius serves a cloud whose density varies
+    with range and incidence (TLS: as 1 / (r^2 cos i))."""
+    d = np.asarray(knn_dist_m)
+    m = min(n_ref, d.shape[1] - 1) if d.ndim == 2 else 0
+    out = np.ones(len(d))
+    if m < 1 or len(d) == 0:
+        return out
+    loc = d[:, 1 : m + 1].astype(np.float64).mean(axis=1)
+    ok = np.isfinite(loc) & (loc > 0)
+    if not ok.any():
+        return out
+    return np.maximum(1.0, np.where(ok, loc, 0.0) / float(np.median(loc[ok])))
+
+
 def _connected_parts(idx, knn_idx, knn_dist, radius_m, m):
     """Split working points ``idx`` into connected parts of the k-NN graph (edges <= radius)."""
     if len(idx) == 0:
@@ -1062,6 +1080,12 @@ def segment_cloud(
             f"only {int(planar.sum())} of {len(w)} working points lie on locally planar surfaces",
         )
     sigma_w = float(np.nanmedian(geo.sigma_m[planar]))
+    # neighbour-graph distances in units of the local point spacing: where the working
+    # set is sparser than its median (far from the scanner, grazing incidence), edges
+    # are measured against the local spacing, so that the connection radii (r_conn,
+    # r_part) keep the same meaning in neighbourhoods of 1 and of 3 x the median spacing
+    sparsity_w = density_scale(geo.knn_dist_m)
+    knn_conn = (geo.knn_dist_m / sparsity_w[:, None]).astype(geo.knn_dist_m.dtype)
     flags["sigma_working_m"] = sigma_w
     # ---- 3. exposures on the working set (set-agnostic) -------------------------------
     # Planes are found without set labels, so recall does not depend on set detection;
@@ -1074,7 +1098,7 @@ def segment_cloud(
         geo.normals,
         glab,
         geo.knn_idx,
-        geo.knn_dist_m,
+        knn_conn,
         radius_m=r_conn,
         max_angle_deg=cfg.edge_angle_deg,
         max_offset_m=offset,
@@ -1127,7 +1151,7 @@ def segment_cloud(
                 misses += 1
                 continue
             nrm, dd, band, inl = got
-            parts = _connected_parts(inl, geo.knn_idx, geo.knn_dist_m, r_part, len(w))
+            parts = _connected_parts(inl, geo.knn_idx, knn_conn, r_part, len(w))
             n_new = 0
             for part in parts:
                 if len(part) < min_work:
@@ -1151,7 +1175,7 @@ def segment_cloud(
         pd_,
         pband,
         geo.knn_idx,
-        geo.knn_dist_m,
+        knn_conn,
         radius_m=r_conn,
         n_iter=n_iter,
         normals=nrm_planar,
@@ -1160,7 +1184,7 @@ def segment_cloud(
     # ---- merge touching coplanar exposures --------------------------------------------
     n_pl = len(pn)
     pn, pd_, cen, rms, cntp = moments_fit(w, wl, n_pl)
-    edges = contact_edges(wl, geo.knn_idx, geo.knn_dist_m, radius_m=r_conn)
+    edges = contact_edges(wl, geo.knn_idx, knn_conn, radius_m=r_conn)
     pairs = touching_pairs(wl, *edges)
     uf = _UnionFind(n_pl)
     cos_m = np.cos(np.radians(cfg.merge_angle_deg))
@@ -1225,7 +1249,7 @@ def segment_cloud(
             wl,
             n_pl,
             geo.knn_idx,
-            geo.knn_dist_m,
+            knn_conn,
             (wl >= 0) | ~flat0,
             radius_m=r_conn,
             min_size=min_work,
@@ -1237,6 +1261,7 @@ def segment_cloud(
             pn, pd_, cen, rms, cntp = moments_fit(w, wl, n_pl)
     # ---- carry back to all points ------------------------------------------------------
     lab = wl[inv]
+    p_sparsity = sparsity_w[inv]
     ok_pl = np.isfinite(pn[:, 0])
     pn = np.where(ok_pl[:, None], pn, 0.0)
     pd_ = np.where(ok_pl, pd_, np.inf)
@@ -1285,6 +1310,7 @@ def segment_cloud(
             ext = out_idx[took]
             act = np.r_[act, ext]
             p = np.r_[p, xyz[ext] - origin]
+            p_sparsity = np.r_[p_sparsity, np.ones(len(ext))]
             lab = np.r_[lab, g_lab[took]]
             normals_out[ext] = g_nrm[took].astype(np.float32)
             pn2, pd2, cen, rms, cntp = moments_fit(p, lab, n_pl)
@@ -1305,7 +1331,7 @@ def segment_cloud(
                 len(ext),
                 time.perf_counter() - t_g,
             )
-    lab = drop_stray_parts(p, lab, n_pl, cell_m=r_conn)
+    lab = drop_stray_parts(p, lab, n_pl, cell_m=r_conn, cell_scale=p_sparsity)
     # ---- drop fragments and the scanned ground, renumber -------------------------------
     cntp = np.bincount(lab[lab >= 0], minlength=n_pl)
     keep = (cntp >= cfg.min_plane_points) & np.isfinite(pn2[:, 0])

@@ -448,6 +448,7 @@ def drop_stray_parts(
     cell_m: float,
     max_share: float = 0.02,
     max_points: int = 200,
+    cell_scale: np.ndarray | None = None,
 ) -> np.ndarray:
     """Unassign the small pieces of a plane that are not connected to the rest of it.
 
@@ -466,6 +467,11 @@ def drop_stray_parts(
     n_planes : int
     cell_m : float
         Cell edge, metres (the pipeline uses the working graph's connection radius).
+    cell_scale : (N,) ndarray, optional
+        Local sparsity of each point (>= 1, ``jointmap.segment.pipeline.density_scale``):
+        a plane's cells are ``cell_m`` x the 99th percentile of its points' sparsity, so
+        that the sparse part of an exposure (far from the scanner, steeply viewed) stays
+        connected.
 
     Returns
     -------
@@ -476,7 +482,19 @@ def drop_stray_parts(
     on = np.flatnonzero(lab >= 0)
     if len(on) == 0 or not cell_m > 0:
         return lab
-    ijk = np.floor((xyz_m[on] - xyz_m[on].min(axis=0)) / cell_m).astype(np.int64) + 1
+    cell = np.full(len(on), float(cell_m))
+    if cell_scale is not None:
+        sc = np.maximum(np.nan_to_num(np.asarray(cell_scale, float)[on], nan=1.0), 1.0)
+        o = np.lexsort((sc, lab[on]))
+        ls = lab[on][o]
+        lo = np.searchsorted(ls, np.arange(n_planes))
+        hi = np.searchsorted(ls, np.arange(n_planes), side="right")
+        has = hi > lo
+        q = np.ones(n_planes)
+        pick = lo[has] + np.floor(0.99 * (hi[has] - lo[has] - 1)).astype(np.int64)
+        q[has] = sc[o][pick]
+        cell = cell_m * q[lab[on]]
+    ijk = np.floor((xyz_m[on] - xyz_m[on].min(axis=0)) / cell[:, None]).astype(np.int64) + 1
     dims = ijk.max(axis=0) + 2
     if float(n_planes) * float(np.prod(dims.astype(float))) >= 2.0**62:
         logger.warning("drop_stray_parts: grid too large for int64 keys; skipped")
@@ -800,9 +818,13 @@ def split_at_barriers(
         test = ok & np.repeat(border, kk - 1)
         rows.append(i[ok & ~test])
         cols.append(j[ok & ~test])
-        i, j, dd = i[test], j[test], dd[test]
+        i, j = i[test], j[test]
+        # the ball is geometric: the true edge length (``knn_dist_m`` may be scaled to
+        # the local point spacing, see ``jointmap.segment.pipeline``)
+        dd = np.linalg.norm(xyz_m[j] - xyz_m[i], axis=1)
         mid = 0.5 * (xyz_m[i] + xyz_m[j])
-        dq, iq = tree.query(mid, k=4, distance_upper_bound=0.5 * radius_m, workers=-1)
+        ub = 0.5 * float(dd.max()) if len(dd) else 0.5 * radius_m
+        dq, iq = tree.query(mid, k=4, distance_upper_bound=max(ub, 0.5 * radius_m), workers=-1)
         hit = np.isfinite(dq) & (dq < 0.5 * dd[:, None] * (1.0 - 1e-6))
         iq = np.where(hit, iq, 0)
         foreign = hit & (lab[bidx[iq]] != lab[i][:, None])

@@ -1,0 +1,60 @@
+"""Segmentation on a site of a generator that is not ours (``benchmarks/blockslope.py``):
+convex blocks cut by three joint sets, ray-cast from a scanner, so the density falls
+with range and incidence as in a real TLS scan. Defaults, nothing tuned to it."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def blockslope():
+    spec = importlib.util.spec_from_file_location("blockslope", ROOT / "benchmarks/blockslope.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["blockslope"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_generator_truth_is_consistent(blockslope):
+    xyz, facet, facets, sets = blockslope.make_site(blockslope.BlockSlope(seed=4, n_rays=40_000))
+    assert len(xyz) > 20_000 and np.isfinite(xyz).all()
+    # every point lies on its facet's joint plane within the noise and relief (3 + 2 mm)
+    f = facets.set_index("facet_id").loc[facet]
+    res = np.abs(np.einsum("ij,ij->i", xyz, f[["nx", "ny", "nz"]].to_numpy()) + f["d"].to_numpy())
+    assert np.percentile(res, 99) < 0.02
+    assert (facets.groupby("facet_id")["n_points"].first().sum()) == len(xyz)
+    # joints of one set do not cross inside the site: the cells between them are blocks
+    assert set(facets["set_id"]) <= {0, 1, 2}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_segmentation_on_an_independent_generator(blockslope, seed):
+    from jointmap.ingest.outliers import sor_outliers
+
+    xyz, facet, facets, sets = blockslope.make_site(
+        blockslope.BlockSlope(seed=seed, n_rays=100_000)
+    )
+    # every point is surface: the outlier test keeps most of the sparse far and steep
+    # faces that the plain SOR threshold flags (the rest: block edges, where the
+    # neighbours are no single surface)
+    plain = sor_outliers(xyz, keep_surface=False).outlier
+    kept = sor_outliers(xyz).outlier
+    assert plain.sum() > 0
+    assert kept.sum() <= 0.4 * plain.sum()
+    assert kept.mean() < 0.01
+    m = blockslope.run_method("jointmap", xyz, facet, facets, sets, seed=seed)
+    assert m["recall"] >= 0.9
+    assert m["precision"] >= 0.9
+    assert m["mean_iou"] >= 0.93
+    assert m["dip_rmse_deg"] <= 0.5
+    assert m["dip_direction_rmse_deg"] <= 1.0
+    assert m["trace_length_rel_error"] <= 0.06
+    assert m["n_matched_exposed_sets"] == m["n_truth_sets_exposed"]
