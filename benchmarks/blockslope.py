@@ -344,7 +344,11 @@ COLS = [
 def run_method(method: str, xyz, facet, facets, sets, seed: int = 0) -> dict:
     """Segment with ``method`` (``jointmap.segment.baselines.segment_with``) after the
     ingest outlier flags, and score with ``evaluate_segmentation``."""
-    from jointmap.evaluate.metrics import evaluate_segmentation
+    from jointmap.evaluate.metrics import (
+        evaluate_segmentation,
+        match_planes,
+        orientation_errors_deg,
+    )
     from jointmap.ingest import flag_outliers
     from jointmap.segment.baselines import segment_with
 
@@ -355,6 +359,24 @@ def run_method(method: str, xyz, facet, facets, sets, seed: int = 0) -> dict:
     pid = np.full(len(xyz), -1, np.int64)
     pid[keep] = res.plane_id
     m = evaluate_segmentation(facet, pid, facets, res.planes, sets, res.sets)
+    mt = match_planes(facet, pid)
+    if len(mt.facet_id):
+        a = facets.set_index("facet_id").loc[mt.facet_id]
+        b = res.planes.set_index("plane_id").loc[mt.plane_id]
+        de, dde = orientation_errors_deg(
+            b["dip"].to_numpy(float),
+            b["dip_direction"].to_numpy(float),
+            a["dip"].to_numpy(float),
+            a["dip_direction"].to_numpy(float),
+        )
+        tl = a["trace_length_m"].to_numpy(float)
+        m["matches"] = {
+            "facet_id": mt.facet_id.tolist(),
+            "iou": list(mt.iou),
+            "dip_err": list(de),
+            "dd_err": list(dde),
+            "trace_rel": list(np.abs(b["trace_length_m"].to_numpy() - tl) / tl),
+        }
     m["wall_s"] = wall
     m["sets_found"] = f"{m.get('n_matched_sets', 0)}/{len(sets)}"
     return m
@@ -367,6 +389,38 @@ def _row(label, m):
         ok = isinstance(v, str) or (v is not None and np.isfinite(v))
         cells.append(fmt.format(v) if ok else "n/m")
     return "| " + label + " | " + " | ".join(cells) + " |"
+
+
+def head_to_head(by_site: list[dict], peer: str) -> str:
+    """jointmap against ``peer`` pooled over the facets both match, site by site."""
+    pooled = {k: {"jointmap": [], peer: []} for k in ("iou", "dip_err", "dd_err", "trace_rel")}
+    n = 0
+    for ms in by_site:
+        if not ms.get("jointmap") or not ms.get(peer):
+            continue
+        common = sorted(set(ms["jointmap"]["facet_id"]) & set(ms[peer]["facet_id"]))
+        n += len(common)
+        for meth in ("jointmap", peer):
+            pos = {f: i for i, f in enumerate(ms[meth]["facet_id"])}
+            for k in pooled:
+                pooled[k][meth] += [ms[meth][k][pos[f]] for f in common]
+    if not n:
+        return f"No facet matched by both jointmap and {peer}."
+    out = [
+        f"{n} facets matched by both.",
+        "",
+        "| method | mean IoU | dip RMSE ° | dip dir. RMSE ° | trace err. |",
+        "|---|---|---|---|---|",
+    ]
+    for meth in ("jointmap", peer):
+        p = pooled
+        out.append(
+            f"| {meth} | {np.mean(p['iou'][meth]):.3f} | "
+            f"{np.sqrt(np.mean(np.square(p['dip_err'][meth]))):.2f} | "
+            f"{np.sqrt(np.mean(np.square(p['dd_err'][meth]))):.2f} | "
+            f"{np.mean(p['trace_rel'][meth]):.1%} |"
+        )
+    return "\n".join(out)
 
 
 def main(argv=None) -> int:
@@ -382,7 +436,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.WARNING)
     head = "| site | method | " + " | ".join(k for k, _ in COLS) + " |"
     sep = "|" + "---|" * (len(COLS) + 2)
-    lines, per = [head, sep], {}
+    lines, per, by_site = [head, sep], {}, []
     for var in a.variants:
         for seed in a.seeds:
             cfg = BlockSlope(seed=seed, n_rays=a.n_rays, **VARIANTS[var])
@@ -390,9 +444,11 @@ def main(argv=None) -> int:
             xyz, facet, facets, sets = make_site(cfg)
             gen_s = time.perf_counter() - t0
             n_f = int((facets["n_points"] >= 200).sum())
+            by_site.append({})
             for meth in a.methods:
                 m = run_method(meth, xyz, facet, facets, sets, seed=seed)
                 per.setdefault(meth, []).append(m)
+                by_site[-1][meth] = m.get("matches")
                 label = f"{var} s{seed} ({len(xyz) // 1000} k pts, {n_f} facets) | {meth}"
                 lines.append(_row(label, m))
                 print(lines[-1], f"(generated in {gen_s:.0f} s)", file=sys.stderr, flush=True)
@@ -406,6 +462,9 @@ def main(argv=None) -> int:
             avg[k] = float(np.mean(v)) if v else float("nan")
         avg["sets_found"] = f"{np.mean([x.get('n_matched_sets', 0) for x in ms]):.1f}/3"
         mean_lines.append(_row(f"mean of {len(ms)} | {meth}", avg))
+    h2h = []
+    for peer in a.methods[1:]:
+        h2h += [f"### jointmap and {peer}", "", head_to_head(by_site, peer), ""]
     text = "\n".join(
         [
             "# Block slope: a generator that is not ours",
@@ -427,6 +486,12 @@ def main(argv=None) -> int:
             "",
             *mean_lines,
             "",
+            "## Head to head on the facets both methods match",
+            "",
+            "The mean table's orientation and trace columns are over each method's own "
+            "matches; a method that finds only the large facets scores well there.",
+            "",
+            *h2h,
             "## Per site",
             "",
             *lines,
