@@ -391,38 +391,6 @@ def _row(label, m):
     return "| " + label + " | " + " | ".join(cells) + " |"
 
 
-def head_to_head(by_site: list[dict], peer: str) -> str:
-    """jointmap against ``peer`` pooled over the facets both match, site by site."""
-    pooled = {k: {"jointmap": [], peer: []} for k in ("iou", "dip_err", "dd_err", "trace_rel")}
-    n = 0
-    for ms in by_site:
-        if not ms.get("jointmap") or not ms.get(peer):
-            continue
-        common = sorted(set(ms["jointmap"]["facet_id"]) & set(ms[peer]["facet_id"]))
-        n += len(common)
-        for meth in ("jointmap", peer):
-            pos = {f: i for i, f in enumerate(ms[meth]["facet_id"])}
-            for k in pooled:
-                pooled[k][meth] += [ms[meth][k][pos[f]] for f in common]
-    if not n:
-        return f"No facet matched by both jointmap and {peer}."
-    out = [
-        f"{n} facets matched by both.",
-        "",
-        "| method | mean IoU | dip RMSE ° | dip dir. RMSE ° | trace err. |",
-        "|---|---|---|---|---|",
-    ]
-    for meth in ("jointmap", peer):
-        p = pooled
-        out.append(
-            f"| {meth} | {np.mean(p['iou'][meth]):.3f} | "
-            f"{np.sqrt(np.mean(np.square(p['dip_err'][meth]))):.2f} | "
-            f"{np.sqrt(np.mean(np.square(p['dd_err'][meth]))):.2f} | "
-            f"{np.mean(p['trace_rel'][meth]):.1%} |"
-        )
-    return "\n".join(out)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
@@ -436,7 +404,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.WARNING)
     head = "| site | method | " + " | ".join(k for k, _ in COLS) + " |"
     sep = "|" + "---|" * (len(COLS) + 2)
-    lines, per, by_site = [head, sep], {}, []
+    lines, per, rows = [head, sep], {}, []
     for var in a.variants:
         for seed in a.seeds:
             cfg = BlockSlope(seed=seed, n_rays=a.n_rays, **VARIANTS[var])
@@ -444,11 +412,10 @@ def main(argv=None) -> int:
             xyz, facet, facets, sets = make_site(cfg)
             gen_s = time.perf_counter() - t0
             n_f = int((facets["n_points"] >= 200).sum())
-            by_site.append({})
             for meth in a.methods:
                 m = run_method(meth, xyz, facet, facets, sets, seed=seed)
                 per.setdefault(meth, []).append(m)
-                by_site[-1][meth] = m.get("matches")
+                rows.append((f"{var} s{seed}", meth, m))
                 label = f"{var} s{seed} ({len(xyz) // 1000} k pts, {n_f} facets) | {meth}"
                 lines.append(_row(label, m))
                 print(lines[-1], f"(generated in {gen_s:.0f} s)", file=sys.stderr, flush=True)
@@ -462,9 +429,12 @@ def main(argv=None) -> int:
             avg[k] = float(np.mean(v)) if v else float("nan")
         avg["sets_found"] = f"{np.mean([x.get('n_matched_sets', 0) for x in ms]):.1f}/3"
         mean_lines.append(_row(f"mean of {len(ms)} | {meth}", avg))
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from segmentation import head_to_head  # the same pooling as the main benchmark
+
     h2h = []
     for peer in a.methods[1:]:
-        h2h += [f"### jointmap and {peer}", "", head_to_head(by_site, peer), ""]
+        h2h += [f"### jointmap and {peer}", "", head_to_head(rows, peer), ""]
     text = "\n".join(
         [
             "# Block slope: a generator that is not ours",
