@@ -19,6 +19,7 @@ Usage::
 
     python benchmarks/blockslope.py                   # 3 variants x 3 seeds, 300 k rays
     python benchmarks/blockslope.py --seeds 0 --n-rays 100000
+    python benchmarks/blockslope.py --seeds 3 --write-site /tmp/bs3   # a site for the workflow
 
 Tables are printed and written to ``benchmarks/results/blockslope.md``.
 """
@@ -391,6 +392,36 @@ def _row(label, m):
     return "| " + label + " | " + " | ".join(cells) + " |"
 
 
+def write_site(cfg: BlockSlope, out_dir: Path) -> Path:
+    """Write one site as the workflow reads it: ``cloud.las`` (laspy, no jointmap code),
+    ``truth/{points,facets,sets}.parquet`` and a one-row ``sites.tsv`` (slope 65/180, 30 deg
+    friction). Returns the site table."""
+    import laspy
+
+    xyz, facet, facets, sets = make_site(cfg)
+    out_dir = Path(out_dir)
+    (out_dir / "truth").mkdir(parents=True, exist_ok=True)
+    hdr = laspy.LasHeader(point_format=1, version="1.4")
+    hdr.offsets = np.floor(xyz.min(axis=0))
+    hdr.scales = np.array([0.0005, 0.0005, 0.0005])
+    las = laspy.LasData(hdr)
+    las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    las.write(out_dir / "cloud.las")
+    pd.DataFrame({"point_index": np.arange(len(xyz)), "facet_id": facet}).to_parquet(
+        out_dir / "truth" / "points.parquet"
+    )
+    facets.to_parquet(out_dir / "truth" / "facets.parquet")
+    sets.to_parquet(out_dir / "truth" / "sets.parquet")
+    name = f"blockslope_s{cfg.seed}"
+    table = out_dir / "sites.tsv"
+    table.write_text(
+        "site\tcloud\timages\tposes\tlabels\ttruth\tslope_dip_direction\tslope_dip\t"
+        f"friction_angle\n{name}\tcloud.las\t\t\t\ttruth\t{cfg.face_dip_direction:g}\t"
+        f"{cfg.face_dip:g}\t30\n"
+    )
+    return table
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
@@ -398,7 +429,17 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
     ap.add_argument("--methods", nargs="+", default=["jointmap", "region_growing"])
     ap.add_argument("--out", type=Path, default=RESULTS / "blockslope.md")
+    ap.add_argument(
+        "--write-site",
+        type=Path,
+        default=None,
+        help="write the first seed's site (cloud.las, truth/, sites.tsv) here and stop",
+    )
     a = ap.parse_args(argv)
+    if a.write_site is not None:
+        cfg = BlockSlope(seed=a.seeds[0], n_rays=a.n_rays, **VARIANTS[a.variants[0]])
+        print(write_site(cfg, a.write_site))
+        return 0
     import logging
 
     logging.basicConfig(level=logging.WARNING)

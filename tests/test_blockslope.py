@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,3 +59,19 @@ def test_segmentation_on_an_independent_generator(blockslope, seed):
     assert m["dip_direction_rmse_deg"] <= 1.0
     assert m["trace_length_rel_error"] <= 0.06
     assert m["n_matched_exposed_sets"] == m["n_truth_sets_exposed"]
+
+
+def test_write_site_for_the_workflow(blockslope, tmp_path):
+    from jointmap.config import load_sites
+    from jointmap.io import read_cloud
+
+    table = blockslope.write_site(blockslope.BlockSlope(seed=4, n_rays=30_000), tmp_path)
+    xyz, facet, facets, _ = blockslope.make_site(blockslope.BlockSlope(seed=4, n_rays=30_000))
+    cloud = read_cloud(tmp_path / "cloud.las")
+    assert cloud.n_points == len(xyz)
+    np.testing.assert_allclose(cloud.xyz, xyz, atol=0.0005)  # LAS scale 0.5 mm
+    pts = pd.read_parquet(tmp_path / "truth" / "points.parquet")
+    np.testing.assert_array_equal(pts["facet_id"].to_numpy(), facet)
+    (site,) = load_sites(table)
+    assert site.site == "blockslope_s4" and site.truth == tmp_path / "truth"
+    assert (site.slope_dip, site.slope_dip_direction) == (65.0, 180.0)
