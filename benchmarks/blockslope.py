@@ -345,11 +345,7 @@ COLS = [
 def run_method(method: str, xyz, facet, facets, sets, seed: int = 0) -> dict:
     """Segment with ``method`` (``jointmap.segment.baselines.segment_with``) after the
     ingest outlier flags, and score with ``evaluate_segmentation``."""
-    from jointmap.evaluate.metrics import (
-        evaluate_segmentation,
-        match_planes,
-        orientation_errors_deg,
-    )
+    from jointmap.evaluate.metrics import evaluate_segmentation, match_planes
     from jointmap.ingest import flag_outliers
     from jointmap.segment.baselines import segment_with
 
@@ -362,22 +358,14 @@ def run_method(method: str, xyz, facet, facets, sets, seed: int = 0) -> dict:
     m = evaluate_segmentation(facet, pid, facets, res.planes, sets, res.sets)
     mt = match_planes(facet, pid)
     if len(mt.facet_id):
-        a = facets.set_index("facet_id").loc[mt.facet_id]
-        b = res.planes.set_index("plane_id").loc[mt.plane_id]
-        de, dde = orientation_errors_deg(
-            b["dip"].to_numpy(float),
-            b["dip_direction"].to_numpy(float),
-            a["dip"].to_numpy(float),
-            a["dip_direction"].to_numpy(float),
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from segmentation import per_match  # the same per-match record as the main benchmark
+
+        m["matches"] = per_match(
+            mt,
+            facets.set_index("facet_id").loc[mt.facet_id],
+            res.planes.set_index("plane_id").loc[mt.plane_id],
         )
-        tl = a["trace_length_m"].to_numpy(float)
-        m["matches"] = {
-            "facet_id": mt.facet_id.tolist(),
-            "iou": list(mt.iou),
-            "dip_err": list(de),
-            "dd_err": list(dde),
-            "trace_rel": list(np.abs(b["trace_length_m"].to_numpy() - tl) / tl),
-        }
     m["wall_s"] = wall
     m["sets_found"] = f"{m.get('n_matched_sets', 0)}/{len(sets)}"
     return m

@@ -123,15 +123,34 @@ def _axial_dd_rmse(tf, pp) -> float:
     return float(np.sqrt(np.mean(e**2))) if len(e) else float("nan")
 
 
+def per_match(mt, facets_matched, planes_matched) -> dict:
+    """Per match (``match_planes`` result ``mt``, the truth facets and predicted planes of
+    its pairs in order), for the head-to-head table: facet id, IoU, dip and dip-direction
+    error (deg), relative trace-length error."""
+    from jointmap.evaluate.metrics import orientation_errors_deg
+
+    a, b = facets_matched, planes_matched
+    de, dde = orientation_errors_deg(
+        b["dip"].to_numpy(float),
+        b["dip_direction"].to_numpy(float),
+        a["dip"].to_numpy(float),
+        a["dip_direction"].to_numpy(float),
+    )
+    tl = a["trace_length_m"].to_numpy(float)
+    return {
+        "facet_id": [int(f) for f in mt.facet_id],
+        "iou": [float(x) for x in mt.iou],
+        "dip_err": [float(x) for x in de],
+        "dd_err": [float(x) for x in dde],
+        "trace_rel": [float(x) for x in np.abs(b["trace_length_m"].to_numpy() - tl) / tl],
+    }
+
+
 def run_one(spec: dict) -> dict:
     """Segment + evaluate one site with one method (runs inside the worker process)."""
     import pandas as pd
 
-    from jointmap.evaluate.metrics import (
-        evaluate_segmentation,
-        match_planes,
-        orientation_errors_deg,
-    )
+    from jointmap.evaluate.metrics import evaluate_segmentation, match_planes
     from jointmap.ingest import flag_outliers
     from jointmap.io.cloud import read_cloud
     from jointmap.segment.baselines import segment_with
@@ -165,21 +184,7 @@ def run_one(spec: dict) -> dict:
         m["trace_ratio_median"] = float(
             np.median(b["trace_length_m"].to_numpy() / a["trace_length_m"].to_numpy())
         )
-        de, dde = orientation_errors_deg(
-            b["dip"].to_numpy(float),
-            b["dip_direction"].to_numpy(float),
-            a["dip"].to_numpy(float),
-            a["dip_direction"].to_numpy(float),
-        )
-        tl = a["trace_length_m"].to_numpy(float)
-        # per match, for the head-to-head table (facets that two methods both match)
-        m["matches"] = {
-            "facet_id": [int(f) for f in mt.facet_id],
-            "iou": [float(x) for x in mt.iou],
-            "dip_err": [float(x) for x in de],
-            "dd_err": [float(x) for x in dde],
-            "trace_rel": [float(x) for x in np.abs(b["trace_length_m"].to_numpy() - tl) / tl],
-        }
+        m["matches"] = per_match(mt, a, b)
     m["wall_s"] = wall
     m["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     m["n_points_run"] = int(keep.sum())
