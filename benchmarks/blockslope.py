@@ -17,7 +17,7 @@ Frame: x = East, y = North, z = Up, metres.
 
 Usage::
 
-    python benchmarks/blockslope.py                   # 3 variants x 3 seeds, 300 k rays
+    python benchmarks/blockslope.py                   # 4 variants x 3 seeds, 300 k rays
     python benchmarks/blockslope.py --seeds 0 --n-rays 100000
     python benchmarks/blockslope.py --seeds 3 --write-site /tmp/bs3   # a site for the workflow
 
@@ -58,6 +58,12 @@ class BlockSlope:
     scanner_height_m: float = 1.6
     range_noise_m: float = 0.003
     roughness_m: float = 0.002  # RMS of the smooth relief along the joint normal
+    # scan stations along strike (n_rays shared among them), each registered to the
+    # common frame with a rigid error: a translation N(0, registration_error_m) per axis
+    # and a rotation N(0, registration_error_m / 10 m) rad about each axis
+    n_stations: int = 1
+    station_spread_m: float = 16.0
+    registration_error_m: float = 0.0
     origin: tuple = (400_000.0, 5_000_000.0, 300.0)
 
 
@@ -216,25 +222,36 @@ def make_site(cfg: BlockSlope):
     tri_set, tri_plane = np.array(tri_set), np.array(tri_plane)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(tris))
-    # scanner in front of the toe, rays uniform in azimuth / elevation over the face
-    eye = np.array([0.0, cfg.scanner_distance_m, cfg.scanner_height_m])
+    # scanners in front of the toe, rays uniform in azimuth / elevation over the face
     tgt = np.array(
         [[-half, 0, 0], [half, 0, 0], [-half, -back, cfg.height_m], [half, -back, cfg.height_m]]
     )
-    dirs = _unit(tgt - eye)
-    az = np.arctan2(dirs[:, 0], -dirs[:, 1])
-    el = np.arcsin(dirs[:, 2])
-    a = rng.uniform(az.min() - 0.05, az.max() + 0.05, cfg.n_rays)
-    e = rng.uniform(el.min() - 0.05, el.max() + 0.05, cfg.n_rays)
-    d = np.column_stack([np.cos(e) * np.sin(a), -np.cos(e) * np.cos(a), np.sin(e)])
-    rays = np.concatenate([np.broadcast_to(eye, d.shape), d], 1).astype(np.float32)
-    ans = scene.cast_rays(o3d.core.Tensor(rays))
-    t = ans["t_hit"].numpy().astype(np.float64)
-    tid = ans["primitive_ids"].numpy().astype(np.int64)
-    hit = np.isfinite(t) & (t < 80.0)
-    t, tid, d = t[hit], tid[hit], d[hit]
+    xs = (
+        np.linspace(-0.5, 0.5, cfg.n_stations) * cfg.station_spread_m
+        if cfg.n_stations > 1
+        else np.zeros(1)
+    )
+    parts = []
+    for k, x_st in enumerate(xs):
+        eye = np.array([x_st, cfg.scanner_distance_m, cfg.scanner_height_m])
+        dirs = _unit(tgt - eye)
+        az = np.arctan2(dirs[:, 0], -dirs[:, 1])
+        el = np.arcsin(dirs[:, 2])
+        n_k = cfg.n_rays // len(xs) + (k < cfg.n_rays % len(xs))
+        a = rng.uniform(az.min() - 0.05, az.max() + 0.05, n_k)
+        e = rng.uniform(el.min() - 0.05, el.max() + 0.05, n_k)
+        d_k = np.column_stack([np.cos(e) * np.sin(a), -np.cos(e) * np.cos(a), np.sin(e)])
+        rays = np.concatenate([np.broadcast_to(eye, d_k.shape), d_k], 1).astype(np.float32)
+        ans = scene.cast_rays(o3d.core.Tensor(rays))
+        t_k = ans["t_hit"].numpy().astype(np.float64)
+        hit = np.isfinite(t_k) & (t_k < 80.0)
+        tid_k = ans["primitive_ids"].numpy().astype(np.int64)[hit]
+        parts.append((eye + t_k[hit, None] * d_k[hit], d_k[hit], tid_k, np.full(hit.sum(), k)))
+    xyz = np.concatenate([q[0] for q in parts])
+    d = np.concatenate([q[1] for q in parts])
+    tid = np.concatenate([q[2] for q in parts])
+    station = np.concatenate([q[3] for q in parts])
     s_i, p_k = tri_set[tid], tri_plane[tid]
-    xyz = eye + t[:, None] * d
     # roughness along the joint normal (smooth), range noise along the ray
     jn = (
         np.array([planes[i][0][k] for i, k in zip(s_i, p_k, strict=True)])
@@ -247,6 +264,15 @@ def make_site(cfg: BlockSlope):
         rough += np.sin(xyz @ kv + rng.uniform(0, 2 * np.pi))
     rough *= cfg.roughness_m / np.sqrt(1.5)
     xyz = xyz + rough[:, None] * jn + rng.normal(0, cfg.range_noise_m, len(xyz))[:, None] * d
+    if cfg.registration_error_m > 0:  # each station's rigid registration error
+        from scipy.spatial.transform import Rotation
+
+        for k in range(len(xs)):
+            sel = station == k
+            err = rng.normal(0, cfg.registration_error_m, 3)
+            rv = Rotation.from_rotvec(rng.normal(0, cfg.registration_error_m / 10.0, 3))
+            ctr = xyz[sel].mean(axis=0)
+            xyz[sel] = rv.apply(xyz[sel] - ctr) + ctr + err
     # facets: connected exposures of one joint plane. Two points of one joint are joined
     # where they are k-NN neighbours among all points (nothing else lies between them)
     # and closer than 2.5 x their local spacing (mean distance to the 4 nearest), so that
@@ -328,6 +354,7 @@ VARIANTS = {
     "default": {},
     "far, sparse": {"scanner_distance_m": 40.0},
     "noisy, rough": {"range_noise_m": 0.006, "roughness_m": 0.005},
+    "two stations": {"n_stations": 2, "registration_error_m": 0.004},
 }
 COLS = [
     ("recall", "{:.3f}"),

@@ -75,3 +75,24 @@ def test_write_site_for_the_workflow(blockslope, tmp_path):
     (site,) = load_sites(table)
     assert site.site == "blockslope_s4" and site.truth == tmp_path / "truth"
     assert (site.slope_dip, site.slope_dip_direction) == (65.0, 180.0)
+
+
+def test_two_stations_with_registration_error(blockslope):
+    # two stations 16 m apart along strike share the rays; each station's cloud is moved
+    # by its own rigid registration error (4 mm, 0.4 mrad per axis), so points of one
+    # facet seen from both lie on two sheets a few mm apart: the segmentation still finds
+    # the facets at the accuracy of one well-registered station
+    cfg = blockslope.BlockSlope(seed=1, n_rays=100_000, n_stations=2, registration_error_m=0.004)
+    xyz, facet, facets, sets = blockslope.make_site(cfg)
+    one = blockslope.make_site(blockslope.BlockSlope(seed=1, n_rays=100_000, n_stations=2))[0]
+    shift = np.linalg.norm(xyz - one, axis=1)  # same rays, same noise: only the error
+    assert 0.001 < np.median(shift) < 0.02
+    f = facets.set_index("facet_id").loc[facet]
+    res = np.abs(np.einsum("ij,ij->i", xyz, f[["nx", "ny", "nz"]].to_numpy()) + f["d"].to_numpy())
+    assert np.percentile(res, 99) < 0.03
+    m = blockslope.run_method("jointmap", xyz, facet, facets, sets, seed=1)
+    assert m["recall"] >= 0.9
+    assert m["precision"] >= 0.9
+    assert m["mean_iou"] >= 0.93
+    assert m["dip_rmse_deg"] <= 0.5
+    assert m["n_matched_exposed_sets"] == m["n_truth_sets_exposed"]
