@@ -322,3 +322,21 @@ def test_plane_level_sets_mixture_keeps_sets_apart_and_assigns_the_broad_tail():
     assert (axial_angle_deg(b, dip_dipdir2normal(80, 140)) > 30.0).sum() == 2
     old = plane_level_sets(v, np.full(len(v), 1000.0), replace(cfg, plane_set_mixture=False))
     assert len(set(old[30:55].tolist()) - {-1}) == 3
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_plane_level_sets_too_small_a_set_is_unset_not_absorbed(seed):
+    # a small outcrop: 7 planes of one set (60/152, K 100) and two pairs of planes of two
+    # other sets (86/112 and 35/334, 40 and 80 deg away). A pair is too few joints for a
+    # set (plane_min_set_planes 3): its planes are unset, and the 7-plane set does not
+    # widen to take in the steep pair (it did, for each of these seeds, when the mixture
+    # was refitted without the pair's component).
+    rng = np.random.default_rng(seed)
+    a = _fisher(rng, 7, 60, 152, 100.0)
+    b = _fisher(rng, 2, 86, 112, 400.0)
+    c = _fisher(rng, 2, 35, 334, 400.0)
+    v = np.concatenate([a, b, c])
+    assert axial_angle_deg(dip_dipdir2normal(60, 152), dip_dipdir2normal(86, 112)) > 35
+    lab = plane_level_sets(v, np.full(len(v), 1000.0), SegmentConfig())
+    assert np.all(lab[:7] == 0)
+    assert np.all(lab[7:] == -1)

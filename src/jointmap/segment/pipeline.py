@@ -87,7 +87,6 @@ from jointmap.segment.planes import (
 )
 from jointmap.segment.sets import (
     find_sets,
-    fit_set_mixture,
     merge_set_mixture,
     mixture_labels,
     refine_sets,
@@ -825,10 +824,12 @@ def plane_level_sets(
     With ``cfg.plane_set_mixture`` (default) every density mode
     (:func:`jointmap.segment.sets.find_sets`) seeds a mixture of axial Fisher
     distributions with a uniform background; modes are merged by the Bayesian information
-    criterion (:func:`jointmap.segment.sets.merge_set_mixture`), sets under
-    ``plane_min_set_share`` or ``plane_min_set_planes`` dropped and the mixture refitted;
-    each plane joins its most probable set, unset only where the background is more
-    probable and it lies beyond ``plane_assign_max_deg`` of that set's mean. Otherwise
+    criterion (:func:`jointmap.segment.sets.merge_set_mixture`); each plane joins its most
+    probable component, unset only where the background is more probable and it lies
+    beyond ``plane_assign_max_deg`` of that component's mean; the planes of a component
+    under ``plane_min_set_share`` or ``plane_min_set_planes`` are unset (too few joints
+    for a set; the component stays in the mixture, so the other sets do not widen to
+    take them in). Otherwise
     each plane joins the nearest mode within ``plane_assign_max_deg``, the means refined to
     the weighted axial means of their members (:func:`jointmap.segment.sets.refine_sets`).
 
@@ -886,18 +887,16 @@ def plane_level_sets(
         "background_max": cfg.plane_set_background_max,
     }
     mix = merge_set_mixture(n_ok, seeds, weights=wts, **kw)
-    while True:
-        lab = mixture_labels(n_ok, mix, min_radius_deg=cfg.plane_assign_max_deg)
-        count = np.bincount(lab[lab >= 0], weights=wts[lab >= 0], minlength=len(mix.means))
-        share = count / wts.sum()
-        keep = (share >= cfg.plane_min_set_share - 1e-9) & (
-            count >= cfg.plane_min_set_planes - 1e-9
-        )
-        if keep.all() or not keep.any():
-            break
-        mix = fit_set_mixture(n_ok, mix.means[keep], weights=wts, **kw)
+    lab = mixture_labels(n_ok, mix, min_radius_deg=cfg.plane_assign_max_deg)
+    count = np.bincount(lab[lab >= 0], weights=wts[lab >= 0], minlength=len(mix.means))
+    share = count / wts.sum()
+    keep = (share >= cfg.plane_min_set_share - 1e-9) & (count >= cfg.plane_min_set_planes - 1e-9)
     if not keep.any():
         return out
+    # a component too small to be a set stays in the mixture, its planes unset: refitted
+    # without it, a neighbouring set would widen to take them in, tens of degrees off
+    lab = np.where((lab >= 0) & keep[np.maximum(lab, 0)], lab, -1)
+    count = np.where(keep, count, 0.0)
     order = np.argsort(-count, kind="stable")
     rank = np.empty(len(order), np.int64)
     rank[order] = np.arange(len(order))
