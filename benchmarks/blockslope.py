@@ -437,6 +437,33 @@ def write_site(cfg: BlockSlope, out_dir: Path) -> Path:
     return table
 
 
+def parse_params(items: list[str]) -> dict:
+    """``FIELD=VALUE`` strings -> BlockSlope overrides, each value converted to the type of
+    the field's default (ValueError naming the item for an unknown field or a bad value)."""
+    from dataclasses import fields
+
+    types = {
+        f.name: type(f.default)
+        for f in fields(BlockSlope)
+        if type(f.default) in (int, float) and f.name not in ("seed", "n_rays")
+    }
+    out = {}
+    for item in items:
+        key, sep, val = item.partition("=")
+        if not sep or key not in types:
+            raise ValueError(
+                f"--param {item!r}: expected FIELD=VALUE with FIELD a BlockSlope "
+                f"number field ({', '.join(types)})"
+            )
+        try:
+            out[key] = types[key](val)
+        except ValueError:
+            raise ValueError(
+                f"--param {item!r}: {val!r} is not a valid {types[key].__name__}"
+            ) from None
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
@@ -450,9 +477,20 @@ def main(argv=None) -> int:
         default=None,
         help="write the first seed's site (cloud.las, truth/, sites.tsv) here and stop",
     )
+    ap.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a BlockSlope field in every variant (repeatable), e.g. face_dip=80",
+    )
     a = ap.parse_args(argv)
+    try:
+        over = parse_params(a.param)
+    except ValueError as e:
+        ap.error(str(e))
     if a.write_site is not None:
-        cfg = BlockSlope(seed=a.seeds[0], n_rays=a.n_rays, **VARIANTS[a.variants[0]])
+        cfg = BlockSlope(seed=a.seeds[0], n_rays=a.n_rays, **{**VARIANTS[a.variants[0]], **over})
         print(write_site(cfg, a.write_site))
         return 0
     import logging
@@ -463,7 +501,7 @@ def main(argv=None) -> int:
     lines, per, rows = [head, sep], {}, []
     for var in a.variants:
         for seed in a.seeds:
-            cfg = BlockSlope(seed=seed, n_rays=a.n_rays, **VARIANTS[var])
+            cfg = BlockSlope(seed=seed, n_rays=a.n_rays, **{**VARIANTS[var], **over})
             t0 = time.perf_counter()
             xyz, facet, facets, sets = make_site(cfg)
             gen_s = time.perf_counter() - t0

@@ -96,3 +96,12 @@ def test_two_stations_with_registration_error(blockslope):
     assert m["mean_iou"] >= 0.93
     assert m["dip_rmse_deg"] <= 0.5
     assert m["n_matched_exposed_sets"] == m["n_truth_sets_exposed"]
+
+
+def test_param_overrides(blockslope):
+    over = blockslope.parse_params(["face_dip=80", "n_stations=2", "registration_error_m=0.004"])
+    assert over == {"face_dip": 80.0, "n_stations": 2, "registration_error_m": 0.004}
+    assert isinstance(over["n_stations"], int)
+    for bad in ("foo=1", "face_dip", "seed=3", "face_dip=steep", "n_stations=1.5"):
+        with pytest.raises(ValueError, match="--param"):
+            blockslope.parse_params([bad])
