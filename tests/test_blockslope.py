@@ -105,3 +105,24 @@ def test_param_overrides(blockslope):
     for bad in ("foo=1", "face_dip", "seed=3", "face_dip=steep", "n_stations=1.5"):
         with pytest.raises(ValueError, match="--param"):
             blockslope.parse_params([bad])
+
+
+def test_block_slope_site_through_the_workflow(blockslope, tmp_path):
+    # a cloud written by laspy alone (UTM-sized offsets, 0.5 mm scale, no images) through
+    # every rule of the workflow, scored by the evaluate rule against this generator's truth
+    import json
+
+    from conftest import run_snakemake
+
+    table = blockslope.write_site(blockslope.BlockSlope(seed=1, n_rays=100_000), tmp_path / "s")
+    res = run_snakemake(tmp_path, "--config", f"sites={table}", f"results={tmp_path / 'out'}")
+    assert res.returncode == 0, res.stderr[-3000:]
+    site = tmp_path / "out" / "blockslope_s1"
+    for rel in ("export/dips.csv", "export/3dec_joints.dat", "analyse/stereonet.svg"):
+        assert (site / rel).is_file(), rel
+    assert (site / "report" / "report.html").stat().st_size > 10_000
+    m = json.loads((site / "evaluate" / "metrics.json").read_text())
+    assert m["recall"] >= 0.9 and m["precision"] >= 0.9 and m["mean_iou"] >= 0.93
+    assert m["dip_rmse_deg"] <= 0.5
+    assert m["n_matched_exposed_sets"] == m["n_truth_sets_exposed"]
+    assert m["spacing_rel_error"] <= 0.05
