@@ -67,39 +67,28 @@ def test_normal_set_spacing_counts_a_bent_joint_once():
     assert res0.mean_m == pytest.approx((3.9 - t1) / 3, rel=1e-12)
 
 
-def _tilt(r, L):
-    return np.sqrt(12.0) * r / L  # tilt uncertainty of a fit (joint_groups, eq. 1)
-
-
-def test_joint_groups_large_exposure_sets_the_offset_tolerance():
-    # two parallel horizontal planes 20 m apart laterally and 0.45 m apart along the
-    # normal: a large exposure (rms 6.5 mm over 6 m) and a small one (7 mm over 1.3 m).
-    # Tilt errors s_a = 0.00375, s_b = 0.01865 rad. Along the inverse-variance mean normal
-    # the offset's tilt error is s_a s_b / sqrt(s_a^2 + s_b^2) = 0.00368 rad: tolerance
-    # 3 sqrt(0.0065^2 + 0.007^2 + 20^2 0.00368^2) = 0.223 m < 0.45 -> two joints. (The
-    # plain mean normal would allow 3 sqrt(... + 20^2 (s_a^2 + s_b^2) / 4) = 0.574 m.)
-    c = np.array([[0.0, 0, 0], [20.0, 0, 0.45]])
-    n = np.array([[0, 0, 1.0]] * 2)
-    r, e = np.array([0.0065, 0.007]), np.array([6.0, 1.3])
-    s_a, s_b = _tilt(r, e)
-    s_ab = s_a * s_b / np.hypot(s_a, s_b)
-    tol = 3 * np.sqrt(r @ r + 400 * s_ab**2)
-    assert tol == pytest.approx(0.223, abs=0.002) and tol < 0.45
-    assert len(set(joint_groups(c, n, r, e, min_angle_deg=5.0).tolist())) == 2
-    # 0.15 m apart: within the tolerance, one joint
-    c[1, 2] = 0.15
-    assert len(set(joint_groups(c, n, r, e, min_angle_deg=5.0).tolist())) == 1
-
-
 def test_joint_groups_small_exposures_do_not_chain_two_joints():
-    # joint 1: a1 (large) at (0, 0, 0), a2 (small) at (15, 0, 0); joint 2 the same at
-    # z = 0.35, 10 m north. Only the two small exposures, 10 m apart, pass the pair test
-    # across the joints (tolerance 3 sqrt(2 0.007^2 + 10^2 s^2 / 2) = 0.398 m for s =
-    # 0.01865; a1-b1 0.084 m, a1-b2 and a2-b1 0.20 m): single linkage would make one joint
-    # of all four, average linkage (1 of 4 cross pairs) keeps two.
-    c = np.array([[0.0, 0, 0], [15, 0, 0], [0, 10, 0.35], [15, 10, 0.35]])
-    n = np.array([[0, 0, 1.0]] * 4)
-    r = np.array([0.0065, 0.007, 0.0065, 0.007])
-    e = np.array([6.0, 1.3, 6.0, 1.3])
+    # two parallel horizontal joints 0.37 m apart along the normal, 10 m apart along y,
+    # each seen as two large exposures (rms 6.5 mm over 6 m: tilt error sqrt(12) 0.0065 / 6
+    # = 0.00375 rad) at x = 0 and -3 and one small one (7 mm over 1.3 m: 0.0187 rad) at
+    # x = 3. Across the joints only the two small exposures pass the pair test (offset
+    # tolerance 3 sqrt(2 0.007^2 + 10^2 2 0.0187^2 / 4) = 0.398 m > 0.37; large-small pairs
+    # 0.29-0.33 m, large-large 0.08-0.09 m): single linkage would make one joint of all
+    # six, average linkage (1 of 9 cross pairs) keeps two.
+    x = np.array([0.0, -3.0, 3.0])
+    c = np.vstack(
+        [
+            np.column_stack([x, np.zeros(3), np.zeros(3)]),
+            np.column_stack([x, np.full(3, 10.0), np.full(3, 0.37)]),
+        ]
+    )
+    n = np.array([[0, 0, 1.0]] * 6)
+    r = np.array([0.0065, 0.0065, 0.007] * 2)
+    e = np.array([6.0, 6.0, 1.3] * 2)
     lab = joint_groups(c, n, r, e, min_angle_deg=5.0)
-    assert lab[0] == lab[1] and lab[2] == lab[3] and lab[0] != lab[2]
+    assert len(set(lab[:3].tolist())) == 1 and len(set(lab[3:].tolist())) == 1
+    assert lab[0] != lab[3]
+    # the small pair alone passes: one joint
+    assert len(set(joint_groups(c[[2, 5]], n[[2, 5]], r[[2, 5]], e[[2, 5]]).tolist())) == 1
+    # and a large pair alone does not
+    assert len(set(joint_groups(c[[0, 3]], n[[0, 3]], r[[0, 3]], e[[0, 3]]).tolist())) == 2

@@ -166,20 +166,16 @@ def joint_groups(
     s the tilt uncertainty of each fit from its residual RMS r and extent L,
     s = sqrt(12) r / L (eq. 1), and (ii) they are coplanar:
     |n_ab . (c_b - c_a)| <= max(``min_offset_m``,
-    ``n_sigma`` sqrt(r_a^2 + r_b^2 + |c_b - c_a|^2 s_ab^2)) (eq. 2): the fit RMS (noise,
-    roughness, waviness) plus the tilt error of n_ab extrapolated over the distance
-    between the exposures. Where the normals agree within ``n_sigma sqrt(s_a^2 + s_b^2)``
-    (a flat joint) n_ab is their inverse-variance mean, s_ab^2 = s_a^2 s_b^2 /
-    (s_a^2 + s_b^2), so a large, well-fitted exposure sets the tolerance; where they differ
-    by more (inside the waviness allowance: a bent joint) n_ab is their plain mean, which
-    is normal to the chord of an arc through both exposures, and s_ab^2 =
-    (s_a^2 + s_b^2) / 4. The tolerances follow from the planes' own fit statistics, but
-    for the waviness allowance: the fits' tilt uncertainty misses how much the exposures
-    of one wavy, gently curved joint differ (:data:`JOINT_WAVINESS_DEG`). Pairs are then
-    grouped by average linkage: two groups are one joint when at least half of their
-    cross pairs pass (eq. 3), so pieces of one joint separated by other blocks or
-    persistence gaps count once, as a geologist counts joints along a scanline, while a
-    chain of small, poorly fitted exposures does not join two parallel joints.
+    ``n_sigma`` sqrt(r_a^2 + r_b^2 + |c_b - c_a|^2 (s_a^2 + s_b^2) / 4)) (eq. 2), n_ab the
+    mean of the two normals: the fit RMS (noise, roughness, waviness) plus the tilt error
+    extrapolated over the distance between the exposures. The tolerances follow from the
+    planes' own fit statistics, but for the waviness allowance: the fits' tilt
+    uncertainty misses how much the exposures of one wavy, gently curved joint differ
+    (:data:`JOINT_WAVINESS_DEG`). The pairs are grouped by average linkage: two groups
+    are one joint when at least half of their cross pairs pass (eq. 3), so pieces of one
+    joint separated by other blocks or persistence gaps count once, as a geologist counts
+    joints along a scanline, while a chain of small exposures, whose tolerances are wide,
+    does not join two parallel joints.
 
     Parameters
     ----------
@@ -216,33 +212,24 @@ def joint_groups(
     ang_tol = np.maximum(n_sigma * np.sqrt(s2), np.radians(min_angle_deg))
     ang_ok = ang <= np.minimum(ang_tol, np.radians(max_angle_deg))
     sgn = np.where(dots < 0, -1.0, 1.0)
-    # flat pair (normals agree within the fits' tilt error): offset along the
-    # inverse-variance mean normal, whose tilt error is s_a s_b / sqrt(s_a^2 + s_b^2);
-    # bent pair (beyond it, inside the waviness allowance): along the plain mean normal,
-    # which is normal to the chord of an arc through both exposures
-    flat = ang <= n_sigma * np.sqrt(s2)
-    w = np.where(flat, 1.0 / np.maximum(s, 1e-9)[None, :] ** 2, 1.0)
-    w_a = np.where(flat, 1.0 / np.maximum(s, 1e-9)[:, None] ** 2, 1.0)
-    nab = w_a[:, :, None] * n[:, None, :] + (sgn * w)[:, :, None] * n[None, :, :]
+    nab = n[:, None, :] + sgn[:, :, None] * n[None, :, :]
     nab /= np.maximum(np.linalg.norm(nab, axis=2, keepdims=True), 1e-12)
-    s2_off = np.where(flat, s[:, None] ** 2 * s[None, :] ** 2 / np.maximum(s2, 1e-18), s2 / 4)
     dc = c[None, :, :] - c[:, None, :]
     off = np.abs(np.einsum("ijk,ijk->ij", nab, dc))
     dist2 = np.einsum("ijk,ijk->ij", dc, dc)
-    tol = n_sigma * np.sqrt(r[:, None] ** 2 + r[None, :] ** 2 + dist2 * s2_off)
+    tol = n_sigma * np.sqrt(r[:, None] ** 2 + r[None, :] ** 2 + dist2 * s2 / 4.0)
     link = ang_ok & (off <= np.maximum(tol, min_offset_m))
     link = link | link.T
     if p < 3:
         _, lab = connected_components(link, directed=False)
         return lab.astype(np.int64)
-    # average linkage on the pair test: two groups are one joint when at least half of
-    # their cross pairs of exposures are (a chain of small, poorly fitted exposures no
-    # longer joins two well-fitted parallel joints, as single linkage did)
+    # average linkage on the pair test (eq. 3): two groups are one joint when at least
+    # half of their cross pairs of exposures pass, so that a chain of small, poorly
+    # fitted exposures does not join two parallel joints, as single linkage did
     d = np.where(link, 0.0, 1.0)
     np.fill_diagonal(d, 0.0)
     tree = linkage(squareform(d, checks=False), method="average")
-    lab = fcluster(tree, 0.5, criterion="distance") - 1
-    return lab.astype(np.int64)
+    return (fcluster(tree, 0.5, criterion="distance") - 1).astype(np.int64)
 
 
 @dataclass(frozen=True)
