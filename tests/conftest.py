@@ -22,6 +22,19 @@ def tool(name: str) -> str:
     return found
 
 
+def load_benchmark(name: str, module: str | None = None):
+    """Import ``benchmarks/<name>.py`` (not a package) as module ``module`` (default
+    ``name``), registered in ``sys.modules`` so its own imports of it resolve."""
+    import importlib.util
+
+    module = module or name
+    spec = importlib.util.spec_from_file_location(module, REPO_ROOT / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[module] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def run_snakemake(workdir: Path, *args: str, timeout: int = 600) -> subprocess.CompletedProcess:
     """Run the repository's workflow in ``workdir`` and capture its output."""
     cmd = [

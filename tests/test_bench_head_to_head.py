@@ -2,22 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_seg", ROOT / "benchmarks/segmentation.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["bench_seg"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("segmentation", "bench_seg")
 
 
 def _m(fids, iou, dip, dd, tr):

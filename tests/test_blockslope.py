@@ -4,24 +4,15 @@ with range and incidence as in a real TLS scan. Defaults, nothing tuned to it.""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def blockslope():
-    spec = importlib.util.spec_from_file_location("blockslope", ROOT / "benchmarks/blockslope.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["blockslope"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("blockslope")
 
 
 def test_generator_truth_is_consistent(blockslope):
