@@ -195,7 +195,6 @@ def joint_groups(
         Joint index per plane, 0..J-1.
     """
     from scipy.cluster.hierarchy import fcluster, linkage
-    from scipy.sparse.csgraph import connected_components
     from scipy.spatial.distance import squareform
 
     c = np.asarray(centroids_m, dtype=np.float64).reshape(-1, 3)
@@ -219,10 +218,8 @@ def joint_groups(
     dist2 = np.einsum("ijk,ijk->ij", dc, dc)
     tol = n_sigma * np.sqrt(r[:, None] ** 2 + r[None, :] ** 2 + dist2 * s2 / 4.0)
     link = ang_ok & (off <= np.maximum(tol, min_offset_m))
-    link = link | link.T
-    if p < 3:
-        _, lab = connected_components(link, directed=False)
-        return lab.astype(np.int64)
+    if p == 1:
+        return np.zeros(1, np.int64)
     # average linkage on the pair test (eq. 3): two groups are one joint when at least
     # half of their cross pairs of exposures pass, so that a chain of small, poorly
     # fitted exposures does not join two parallel joints, as single linkage did

@@ -829,9 +829,9 @@ def plane_level_sets(
     beyond ``plane_assign_max_deg`` of that component's mean; the planes of a component
     under ``plane_min_set_share`` or ``plane_min_set_planes`` are unset (too few joints
     for a set; the component stays in the mixture, so the other sets do not widen to
-    take them in). Otherwise
-    each plane joins the nearest mode within ``plane_assign_max_deg``, the means refined to
-    the weighted axial means of their members (:func:`jointmap.segment.sets.refine_sets`).
+    take them in). Otherwise each plane joins the nearest mode within
+    ``plane_assign_max_deg``, the means refined to the weighted axial means of their
+    members (:func:`jointmap.segment.sets.refine_sets`).
 
     Returns
     -------
