@@ -520,21 +520,31 @@ def main(argv=None) -> int:
             d = site_dir(scen[0], size, seeds[0])
             m = run_sub({"site": str(d), "method": "jointmap", "seed": seeds[0]})
             sr.append((size, m))
-        lines = ["| points | seg+param s | s per M points | peak RSS MB | recall | IoU |"]
-        lines.append("|---:|---:|---:|---:|---:|---:|")
+        lines = [
+            "| points | seg+param s | s per M points | peak RSS MB | recall | precision | IoU "
+            "| dip RMSE ° | spacing err. |"
+        ]
+        lines.append("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
         for size, m in sr:
             if "error" in m:
-                lines.append(f"| {size:,} | failed | | | | |")
+                lines.append(f"| {size:,} | failed | | | | | | | |")
                 continue
             lines.append(
                 f"| {size:,} | {m['wall_s']:.1f} | {m['wall_s'] / size * 1e6:.1f} | "
-                f"{m['peak_rss_mb']:.0f} | {m['recall']:.3f} | {m['mean_iou']:.3f} |"
+                f"{m['peak_rss_mb']:.0f} | {m['recall']:.3f} | {m['precision']:.3f} | "
+                f"{m['mean_iou']:.3f} | {m['dip_rmse_deg']:.2f} | "
+                f"{_f(m['spacing_rel_error'], '{:.1%}')} |"
             )
         md += [
             "## Scaling (ours)",
             "",
             f"Site {scen[0]} seed {seeds[0]}; peak RSS of the worker process (read, outlier "
-            "flagging, segmentation, evaluation).",
+            "flagging, segmentation, evaluation). Recall and precision count facets and "
+            "planes of >= 200 points at every size, so a denser cloud is scored on smaller "
+            "facets (200 points cover ~0.9 m2 of face at 300 k, 0.08 m2 at 4 M, 0.03 m2 "
+            "at 12.8 M); beyond "
+            "`max_working_points` the working set, and so the smallest plane, stays at "
+            "about the working density of a 1-2 M-point cloud.",
             "",
             *lines,
             "",

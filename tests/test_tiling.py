@@ -251,7 +251,7 @@ def synth_runs(tmp_path_factory):
         "facets": pd.read_parquet(d / "truth" / "facets.parquet"),
         "sets": pd.read_parquet(d / "truth" / "sets.parquet"),
     }
-    cfg = SegmentConfig(max_working_points=15_000, tile_points=40_000)
+    cfg = SegmentConfig(max_working_points=24_000, tile_points=40_000)
     untiled = segment_cloud(xyz, config=cfg)
     real = tiling._chunks
     with pytest.MonkeyPatch.context() as mp:  # many chunks: exercise the chunk boundaries

@@ -66,7 +66,7 @@ from jointmap.segment.normals import (
     LocalGeometry,
     local_geometry,
     median_spacing_m,
-    voxel_downsample,
+    working_set,
 )
 from jointmap.segment.pipeline import (
     PLANE_COLUMNS,
@@ -253,13 +253,13 @@ def prepare(
     if not (np.isfinite(sp) and sp > 0):
         return ws.fail("duplicated", "point spacing is zero or undefined (duplicated points)")
     ws.sp = float(sp)
-    voxel = cfg.voxel_spacings * sp
-    cap = min(cfg.max_working_points, max_working_points)
-    for _ in range(6):
-        w, inv, _cnt = voxel_downsample(p, voxel)
-        if len(w) <= cap:
-            break
-        voxel *= 1.05 * np.sqrt(len(w) / cap)
+    thinned = working_set(
+        p,
+        sp,
+        voxel_spacings=cfg.voxel_spacings,
+        max_points=min(cfg.max_working_points, max_working_points),
+    )
+    w, inv, voxel = thinned.xyz, thinned.inverse, thinned.voxel_m
     s_w = max(voxel, sp)
     k = int(np.clip(round(np.pi * (cfg.normal_radius_spacings * sp / s_w) ** 2), 10, 48))
     if len(w) < 30:
@@ -285,7 +285,7 @@ def prepare(
     ws.thr_m = max(3.0 * sigma_w, 0.25 * sp)
     ws.thr_raw_m = max(3.0 * max(sigma_raw, sigma_w), 0.25 * sp)
     ws.r_conn_m = cfg.connect_spacings * s_w
-    ws.min_work = max(10, int(0.5 * cfg.min_plane_points * len(w) / len(p)))
+    ws.min_work = max(10, int(0.5 * cfg.min_plane_points / thinned.points_per_voxel))
     # normal noise: median angle between a planar point's normal and its neighbours'
     nb = geo.knn_idx[planar, 1 : min(9, geo.knn_idx.shape[1])]
     cos_nb = np.abs(np.einsum("ij,ikj->ik", geo.normals[planar], np.nan_to_num(geo.normals[nb])))

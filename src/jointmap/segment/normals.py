@@ -121,6 +121,47 @@ def voxel_downsample(xyz: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.nd
 
 
 @dataclass(frozen=True)
+class WorkingSet:
+    """Voxel-thinned working set of a cloud (:func:`working_set`).
+
+    Attributes
+    ----------
+    xyz, inverse, counts
+        As :func:`voxel_downsample` returns them.
+    voxel_m : float
+        Voxel edge used.
+    points_per_voxel : float
+        Mean input points per working point at the unenlarged voxel
+        (``voxel_spacings`` x spacing): the thinning a cloud of this density gets when no
+        cap applies. Sizes in working points derive from it, so that a cloud thinned
+        harder because it is denser keeps the working-point sizes of an unthinned one.
+    """
+
+    xyz: np.ndarray
+    inverse: np.ndarray
+    counts: np.ndarray
+    voxel_m: float
+    points_per_voxel: float
+
+
+def working_set(
+    xyz: np.ndarray, spacing_m: float, *, voxel_spacings: float, max_points: int
+) -> WorkingSet:
+    """Voxel working set of edge ``voxel_spacings`` x ``spacing_m``, the edge enlarged
+    until at most ``max_points`` working points remain."""
+    voxel = voxel_spacings * spacing_m
+    per_voxel = 1.0
+    for it in range(6):
+        w, inv, cnt = voxel_downsample(xyz, voxel)
+        if it == 0:
+            per_voxel = len(xyz) / max(len(w), 1)
+        if len(w) <= max_points:
+            break
+        voxel *= 1.05 * np.sqrt(len(w) / max_points)
+    return WorkingSet(w, inv, cnt, float(voxel), float(per_voxel))
+
+
+@dataclass(frozen=True)
 class LocalGeometry:
     """PCA local geometry of each point over its k nearest neighbours.
 

@@ -68,7 +68,7 @@ from jointmap.segment.normals import (
     local_geometry,
     median_spacing_m,
     shift_neighbourhoods,
-    voxel_downsample,
+    working_set,
 )
 from jointmap.segment.planes import (
     cloud_noise_m,
@@ -935,6 +935,7 @@ def segment_cloud(
     rois: Sequence[np.ndarray] | None = None,
     config: SegmentConfig | None = None,
     spacing_m: float | None = None,
+    points_per_voxel: float | None = None,
 ) -> SegmentResult:
     """Segment discontinuity planes and measure their parameters.
 
@@ -951,6 +952,11 @@ def segment_cloud(
     config : SegmentConfig, optional
     spacing_m : float, optional
         Median point spacing, metres; estimated when None.
+    points_per_voxel : float, optional
+        Input points per working point at the unenlarged voxel
+        (:attr:`jointmap.segment.normals.WorkingSet.points_per_voxel`), which sizes the
+        smallest exposure; measured when None. A tile of a larger cloud passes the whole
+        cloud's, so that tiles and the untiled run admit the same smallest plane.
 
     Returns
     -------
@@ -962,13 +968,16 @@ def segment_cloud(
     Raises
     ------
     ValueError
-        If ``xyz`` is not (N, 3), an ROI index is out of range, or ``spacing_m`` <= 0.
+        If ``xyz`` is not (N, 3), an ROI index is out of range, or ``spacing_m`` or
+        ``points_per_voxel`` <= 0.
     """
     cfg = config or SegmentConfig()
     t0 = time.perf_counter()
     xyz = np.asarray(xyz)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise ValueError(f"xyz must have shape (N, 3), got {xyz.shape}")
+    if points_per_voxel is not None and not points_per_voxel > 0:
+        raise ValueError(f"points_per_voxel must be > 0, got {points_per_voxel}")
     if spacing_m is not None and not spacing_m > 0:
         raise ValueError(f"spacing_m must be > 0, got {spacing_m}")
     xyz = xyz.astype(np.float64, copy=False)
@@ -1037,12 +1046,8 @@ def segment_cloud(
         return fail("duplicated", "point spacing is zero or undefined (duplicated points)")
     flags["spacing_m"] = sp
     # ---- 1. working set --------------------------------------------------------------
-    voxel = cfg.voxel_spacings * sp
-    for _ in range(6):
-        w, inv, cnt = voxel_downsample(p, voxel)
-        if len(w) <= cfg.max_working_points:
-            break
-        voxel *= 1.05 * np.sqrt(len(w) / cfg.max_working_points)
+    ws = working_set(p, sp, voxel_spacings=cfg.voxel_spacings, max_points=cfg.max_working_points)
+    w, inv, voxel = ws.xyz, ws.inverse, ws.voxel_m
     s_w = max(voxel, sp)
     k = int(np.clip(round(np.pi * (cfg.normal_radius_spacings * sp / s_w) ** 2), 10, 48))
     flags.update(voxel_m=voxel, n_working=len(w), k=k)
@@ -1102,8 +1107,10 @@ def segment_cloud(
         max_angle_deg=cfg.edge_angle_deg,
         max_offset_m=offset,
     )
-    mean_cnt = len(p) / len(w)
-    min_work = max(10, int(0.5 * cfg.min_plane_points / mean_cnt))
+    # smallest exposure in working points: half of min_plane_points at the thinning of
+    # an unenlarged voxel, so that where max_working_points thinned a dense cloud harder,
+    # the working set does not admit smaller (noisier, more often broken-rock) planes
+    min_work = max(10, int(0.5 * cfg.min_plane_points / (points_per_voxel or ws.points_per_voxel)))
     sizes = np.bincount(comp[comp >= 0]) if (comp >= 0).any() else np.zeros(0, int)
     big = np.flatnonzero(sizes >= min_work)
     thr = cfg.ransac_distance_m or max(3.0 * sigma_w, 0.25 * sp)

@@ -322,7 +322,7 @@ def working_voxel_m(
     tiles: Sequence[int],
     spacing_m: float,
     cfg: SegmentConfig,
-) -> tuple[float, int]:
+) -> tuple[float, int, int]:
     """The working voxel :func:`segment_cloud` would pick for the whole cloud ``p``.
 
     The same rule as the untiled run (start at ``voxel_spacings`` x spacing, grow by
@@ -347,6 +347,10 @@ def working_voxel_m(
     voxel_m : float
     n_working : int
         Occupied voxels (working points of the whole cloud) at ``voxel_m``.
+    n_working_first : int
+        Occupied voxels at the unenlarged voxel (``voxel_spacings`` x spacing): the
+        cloud's points per working point there size the smallest exposure of every tile
+        (``segment_cloud(points_per_voxel=...)``).
     """
     lo, hi = _extent(p)
     tiles = [int(t) for t in tiles]
@@ -362,8 +366,8 @@ def working_voxel_m(
         )
 
     voxel = cfg.voxel_spacings * spacing_m
-    n_w = 0
-    for _ in range(6):
+    n_w = n_first = 0
+    for it in range(6):
         dims = np.floor((hi - lo) / voxel).astype(np.int64) + 1
         n_w = 0
         for rows in groups():
@@ -372,10 +376,12 @@ def working_voxel_m(
             ijk = np.floor((p[rows] - lo) / voxel).astype(np.int64)
             n_w += np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]).size
             del ijk
+        if it == 0:
+            n_first = n_w
         if n_w <= cfg.max_working_points:
             break
         voxel *= 1.05 * np.sqrt(n_w / cfg.max_working_points)
-    return float(voxel), int(n_w)
+    return float(voxel), int(n_w), int(n_first)
 
 
 def _moments(p, lab, n_labels: int, origin: np.ndarray):
@@ -560,9 +566,10 @@ def segment_tiled(
     # neighbouring tile gave them in its overlap, if any
     sparse = n_core < max(cfg.min_points, 0.01 * n_core.max())
     if voxel_m is None:
-        vox, n_work = working_voxel_m(p_act, owner, np.flatnonzero(~sparse), sp, cfg)
+        vox, n_work, n_first = working_voxel_m(p_act, owner, np.flatnonzero(~sparse), sp, cfg)
+        per_voxel = len(p_act) / max(n_first, 1)
     else:
-        vox, n_work = float(voxel_m), -1
+        vox, n_work, per_voxel = float(voxel_m), -1, None
     ov = overlap_m if overlap_m is not None else cfg.tile_overlap_m
     ov = auto_overlap_m(size, sp, cfg) if ov is None else ov
     grid = make_grid(xy, size, ov)
@@ -615,7 +622,7 @@ def segment_tiled(
     for i_run, t in enumerate(run, 1):
         tt = time.perf_counter()
         ext = grid.extended_rows(xy, t)
-        res = segment_cloud(p_act[ext], config=tcfg, spacing_m=sp)
+        res = segment_cloud(p_act[ext], config=tcfg, spacing_m=sp, points_per_voxel=per_voxel)
         n_pl = len(res.planes)
         glab = np.where(res.plane_id >= 0, res.plane_id + np.int32(offset), -1).astype(np.int32)
         own = owner[ext]
