@@ -64,6 +64,9 @@ class BlockSlope:
     n_stations: int = 1
     station_spread_m: float = 16.0
     registration_error_m: float = 0.0
+    # ray pattern: uniform random in azimuth / elevation, or a regular angular grid like a
+    # TLS scanner's (equal steps; rows of points that spread apart at grazing incidence)
+    scan_grid: bool = False
     origin: tuple = (400_000.0, 5_000_000.0, 300.0)
 
 
@@ -238,8 +241,14 @@ def make_site(cfg: BlockSlope):
         az = np.arctan2(dirs[:, 0], -dirs[:, 1])
         el = np.arcsin(dirs[:, 2])
         n_k = cfg.n_rays // len(xs) + (k < cfg.n_rays % len(xs))
-        a = rng.uniform(az.min() - 0.05, az.max() + 0.05, n_k)
-        e = rng.uniform(el.min() - 0.05, el.max() + 0.05, n_k)
+        a_lo, a_hi, e_lo, e_hi = az.min() - 0.05, az.max() + 0.05, el.min() - 0.05, el.max() + 0.05
+        if cfg.scan_grid:
+            step = np.sqrt((a_hi - a_lo) * (e_hi - e_lo) / n_k)
+            a, e = np.meshgrid(np.arange(a_lo, a_hi, step), np.arange(e_lo, e_hi, step))
+            a, e = a.ravel(), e.ravel()
+        else:
+            a = rng.uniform(a_lo, a_hi, n_k)
+            e = rng.uniform(e_lo, e_hi, n_k)
         d_k = np.column_stack([np.cos(e) * np.sin(a), -np.cos(e) * np.cos(a), np.sin(e)])
         rays = np.concatenate([np.broadcast_to(eye, d_k.shape), d_k], 1).astype(np.float32)
         ans = scene.cast_rays(o3d.core.Tensor(rays))
@@ -445,7 +454,7 @@ def parse_params(items: list[str]) -> dict:
     types = {
         f.name: type(f.default)
         for f in fields(BlockSlope)
-        if type(f.default) in (int, float) and f.name not in ("seed", "n_rays")
+        if type(f.default) in (int, float, bool) and f.name not in ("seed", "n_rays")
     }
     out = {}
     for item in items:
@@ -453,10 +462,15 @@ def parse_params(items: list[str]) -> dict:
         if not sep or key not in types:
             raise ValueError(
                 f"--param {item!r}: expected FIELD=VALUE with FIELD a BlockSlope "
-                f"number field ({', '.join(types)})"
+                f"number or true/false field ({', '.join(types)})"
             )
         try:
-            out[key] = types[key](val)
+            if types[key] is bool:
+                if val.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(val)
+                out[key] = val.lower() in ("true", "1")
+            else:
+                out[key] = types[key](val)
         except ValueError:
             raise ValueError(
                 f"--param {item!r}: {val!r} is not a valid {types[key].__name__}"

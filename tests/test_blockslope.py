@@ -93,7 +93,9 @@ def test_param_overrides(blockslope):
     over = blockslope.parse_params(["face_dip=80", "n_stations=2", "registration_error_m=0.004"])
     assert over == {"face_dip": 80.0, "n_stations": 2, "registration_error_m": 0.004}
     assert isinstance(over["n_stations"], int)
-    for bad in ("foo=1", "face_dip", "seed=3", "face_dip=steep", "n_stations=1.5"):
+    assert blockslope.parse_params(["scan_grid=true"]) == {"scan_grid": True}
+    assert blockslope.parse_params(["scan_grid=0"]) == {"scan_grid": False}
+    for bad in ("foo=1", "face_dip", "seed=3", "face_dip=steep", "n_stations=1.5", "scan_grid=2"):
         with pytest.raises(ValueError, match="--param"):
             blockslope.parse_params([bad])
 
@@ -117,3 +119,42 @@ def test_block_slope_site_through_the_workflow(blockslope, tmp_path):
     assert m["dip_rmse_deg"] <= 0.5
     assert m["n_matched_exposed_sets"] == m["n_truth_sets_exposed"]
     assert m["spacing_rel_error"] <= 0.05
+
+
+def test_grid_scan_is_a_regular_angular_lattice(blockslope):
+    # a TLS-like scan pattern: equal azimuth and elevation steps. Without roughness the
+    # range noise moves a point along its ray, so its angles from the scanner stay exact
+    kw = dict(seed=1, n_rays=40_000, roughness_m=0.0)
+    cfg = blockslope.BlockSlope(scan_grid=True, **kw)
+    xyz = blockslope.make_site(cfg)[0]
+    rnd = blockslope.make_site(blockslope.BlockSlope(**kw))[0]
+    # the default face dips to 180: world = (-x, -y, z) + origin, scanner at local
+    # (0, scanner_distance_m, scanner_height_m)
+    eye = np.array([0.0, -cfg.scanner_distance_m, cfg.scanner_height_m]) + cfg.origin
+
+    def angles(p):
+        d = p - eye
+        return np.arctan2(d[:, 0], d[:, 1]), np.arcsin(d[:, 2] / np.linalg.norm(d, axis=1))
+
+    for ang in angles(xyz):
+        u = np.unique(np.round(ang, 7))
+        n_steps = np.round((u[-1] - u[0]) / np.median(np.diff(u)))
+        assert len(u) < 0.05 * len(xyz)  # rows / columns, not one value per point
+        k = (u - u[0]) / (u[-1] - u[0]) * n_steps
+        assert np.abs(k - np.round(k)).max() < 1e-3  # on one lattice
+    for ang in angles(rnd):
+        assert len(np.unique(np.round(ang, 7))) > 0.9 * len(rnd)
+
+
+def test_segmentation_of_a_grid_scan(blockslope):
+    # rows of points that spread apart at grazing incidence (measured at 300 k rays,
+    # seeds 0-2: recall 0.96-0.98, precision 0.93-0.99, IoU 0.95-0.98)
+    xyz, facet, facets, sets = blockslope.make_site(
+        blockslope.BlockSlope(seed=1, n_rays=100_000, scan_grid=True)
+    )
+    m = blockslope.run_method("jointmap", xyz, facet, facets, sets, seed=1)
+    assert m["recall"] >= 0.9
+    assert m["precision"] >= 0.9
+    assert m["mean_iou"] >= 0.93
+    assert m["dip_rmse_deg"] <= 0.5
+    assert m["n_matched_exposed_sets"] == m["n_truth_sets_exposed"]
