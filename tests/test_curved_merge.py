@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from jointmap.params.orientation import dip_dipdir2normal
 from jointmap.params.trace import plane_frame
 from jointmap.segment import SegmentConfig, segment_cloud
-from jointmap.segment.pipeline import _UnionFind, _WavyContinuation
+from jointmap.segment.pipeline import _quadric_residual_var, _UnionFind, _WavyContinuation
 from jointmap.segment.planes import moments_fit, relief_ratio
 
 
@@ -71,12 +71,36 @@ def test_curved_sheet_is_one_plane(cylinder_runs):
 
 
 def test_curved_sheet_too_bent_for_one_plane_keeps_its_pieces():
-    # a 10 m arc (22.9 deg) of the same radius: relief / extent ~0.021 fails the relief
-    # test (a merged plane would be dropped whole as non-planar); its two pieces are kept
-    p, _ = _sheet(np.random.default_rng(1), _cylinder(25.0), 10.0, 12.0)
-    r = segment_cloud(p + UTM)
-    assert len(r.planes) >= 2 and r.flags["n_merged_curved"] == 0
-    assert r.flags["n_nonplanar_planes"] == 0 and np.mean(r.plane_id >= 0) > 0.99
+    # arcs of 22.9 and 40 deg (10 and 17.5 m) of the same radius: about its plane the
+    # union's relief / extent (~0.021 and more) would fail the relief test, about its
+    # quadratic surface it is the noise, so pieces merge while their normals stay within
+    # curved_merge_max_deg (20) of each other; the rest stay pieces. The merged plane's
+    # carry-back follows its quadric: its ends, up to 0.3-0.5 m off its plane (beyond the
+    # 10-spacing band), stay on it, and no point is lost
+    cap = SegmentConfig().curved_merge_max_deg
+    for arc, spacing in ((10.0, 0.03), (17.5, 0.05)):
+        p, _ = _sheet(np.random.default_rng(1), _cylinder(25.0), arc, 12.0, spacing=spacing)
+        r = segment_cloud(p + UTM)
+        assert r.flags["n_merged_curved"] >= 1
+        assert len(r.planes) >= 2 if np.degrees(arc / 25.0) > cap else len(r.planes) >= 1
+        assert r.flags["n_nonplanar_planes"] == 0 and np.mean(r.plane_id >= 0) > 0.99
+        # the planes spread no more than the arc; the largest holds most of the sheet
+        n = r.planes[["nx", "ny", "nz"]].to_numpy()
+        assert np.degrees(np.arccos(np.clip(np.abs(n @ n.T).min(), 0, 1))) <= arc / 25.0 * 57.3
+        big = r.planes.sort_values("n_points").iloc[-1]
+        assert big["n_points"] > 0.7 * len(p)
+
+
+def test_quadric_relief_of_a_cylinder_is_its_noise():
+    # an 8 m arc of radius 25 m, 3 mm noise: about its plane the relief RMS is about
+    # L^2 / (27 R) = 64 / 675 = 0.095 m (a parabola's RMS about its mean: sagitta
+    # L^2 / (8 R) x sqrt(4 / 45)); about its quadratic surface, the noise
+    p, _ = _sheet(np.random.default_rng(4), _cylinder(25.0), 8.0, 6.0, spacing=0.05)
+    r2, e2 = _quadric_residual_var(p)
+    assert np.sqrt(r2) == pytest.approx(0.003, rel=0.1)
+    assert 2 * np.sqrt(e2) == pytest.approx(8.0 / np.sqrt(3), rel=0.05)  # the arc's extent
+    plane_rms = np.sqrt(np.linalg.eigvalsh(np.cov(p.T))[0])
+    assert plane_rms == pytest.approx(64 / 675, rel=0.05)
 
 
 @pytest.mark.parametrize("theta", [9.0, 12.0])

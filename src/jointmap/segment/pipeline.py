@@ -520,6 +520,36 @@ def _point_plane_res(p: np.ndarray, lab: np.ndarray, n: np.ndarray, d: np.ndarra
     return res
 
 
+def _quadric_fit(q: np.ndarray):
+    """Least-squares quadratic surface h = f(u, v) of points ``q`` in their PCA frame:
+    (centre, frame (columns: normal, minor, major in-plane axis), 6 coefficients of
+    1, u, v, u^2, uv, v^2)."""
+    c0 = q.mean(axis=0)
+    c = q - c0
+    _, vec = np.linalg.eigh(np.cov(c.T, bias=True))
+    h, v, u = c @ vec[:, 0], c @ vec[:, 1], c @ vec[:, 2]
+    a = np.column_stack([np.ones_like(u), u, v, u * u, u * v, v * v])
+    coef = np.linalg.lstsq(a, h, rcond=None)[0]
+    return c0, vec, coef
+
+
+def _quadric_res(p: np.ndarray, fit) -> np.ndarray:
+    """Offsets of points ``p`` from a :func:`_quadric_fit` surface along its normal."""
+    c0, vec, coef = fit
+    c = p - c0
+    h, v, u = c @ vec[:, 0], c @ vec[:, 1], c @ vec[:, 2]
+    return h - np.column_stack([np.ones_like(u), u, v, u * u, u * v, v * v]) @ coef
+
+
+def _quadric_residual_var(q: np.ndarray) -> tuple[float, float]:
+    """(residual variance about the least-squares quadratic surface, largest in-plane
+    variance) of points ``q``: a smoothly curved sheet has the relief of its roughness
+    there, not of its bend."""
+    fit = _quadric_fit(q)
+    ev = np.linalg.eigvalsh(np.cov((q - fit[0]).T, bias=True))
+    return float(np.mean(_quadric_res(q, fit) ** 2)), float(ev[2])
+
+
 class _UnionFind:
     def __init__(self, n: int):
         self.p = np.arange(n)
@@ -556,8 +586,11 @@ class _WavyContinuation:
     :func:`segment_cloud`; its pieces are kept instead.
     """
 
-    def __init__(self, w, wl, n_pl, edges, r_conn, sigma_w, *, max_ratio):
+    def __init__(
+        self, w, wl, n_pl, edges, r_conn, sigma_w, *, max_ratio, normals=None, max_bend_deg=90.0
+    ):
         self.w, self.near_m = w, 4.0 * r_conn
+        self.normals, self.cos_bend = normals, np.cos(np.radians(max_bend_deg))
         self.sigma_w, self.max_ratio = sigma_w, max_ratio
         ei, ej = edges  # contact edges: neighbours within r_conn with different labels
         la, lb = wl[ei], wl[ej]
@@ -648,6 +681,19 @@ class _WavyContinuation:
         if self._sharp(idx, a, b, na, nb, nm, curved=curved):
             return False
         q = self.w[np.concatenate([self._members(uf.find(a)), self._members(uf.find(b))])]
+        if curved:
+            if self.normals is not None:
+                # the union bends at most max_bend_deg: its pieces' normals
+                labs = self.groups.get(uf.find(a), [uf.find(a)])
+                labs = labs + self.groups.get(uf.find(b), [uf.find(b)])
+                nl = self.normals[labs]
+                if np.abs(nl @ nl.T).min() < self.cos_bend:
+                    return False
+            # relief about the union's quadratic surface: a curved sheet's relief is its
+            # roughness, not its bend (broken rock has no smooth second-order shape)
+            r2, e2 = _quadric_residual_var(q)
+            relief = np.sqrt(max(r2 - self.sigma_w**2, 0.0))
+            return bool(e2 > 0 and relief / (2.0 * np.sqrt(e2)) <= self.max_ratio)
         ev = np.linalg.eigvalsh(np.cov(q.T, bias=True))
         relief = np.sqrt(max(ev[0] - self.sigma_w**2, 0.0))
         return bool(ev[2] > 0 and relief / (2.0 * np.sqrt(ev[2])) <= self.max_ratio)
@@ -1196,7 +1242,17 @@ def segment_cloud(
     cos_m = np.cos(np.radians(cfg.merge_angle_deg))
     n_merged = n_wavy = 0
     wavy = (
-        _WavyContinuation(w, wl, n_pl, edges, r_conn, sigma_w, max_ratio=cfg.plane_max_relief_ratio)
+        _WavyContinuation(
+            w,
+            wl,
+            n_pl,
+            edges,
+            r_conn,
+            sigma_w,
+            max_ratio=cfg.plane_max_relief_ratio,
+            normals=pn.copy(),
+            max_bend_deg=cfg.curved_merge_max_deg,
+        )
         if cfg.plane_max_relief_ratio > 0 and len(pairs)
         else None
     )
@@ -1222,6 +1278,7 @@ def segment_cloud(
             n_merged += 1
     cos_c = np.cos(np.radians(cfg.curved_merge_max_deg))
     n_curved = 0
+    curved_src = np.zeros(n_pl, bool)
     if wavy is not None and cfg.curved_merge_max_deg > cfg.merge_angle_deg:
         # a curved joint's touching pieces, beyond the coplanar gate: after all coplanar
         # merges, so that each test sees the whole groups
@@ -1235,6 +1292,7 @@ def segment_cloud(
             if wavy.accept(a, b, pn[a], pn[b], offset, uf, curved=True):
                 wavy.join(uf.find(a), uf.find(b))
                 uf.union(a, b)
+                curved_src[[a, b]] = True
                 n_merged += 1
                 n_curved += 1
     flags["n_merged_wavy"] = n_wavy
@@ -1245,6 +1303,8 @@ def segment_cloud(
     wl = np.where(wl >= 0, remap[np.maximum(wl, 0)], -1)
     n_pl = int(remap.max()) + 1
     pband = np.array([pband[remap == i].max() for i in range(n_pl)])
+    curved_pl = np.zeros(n_pl, bool)  # merged from the pieces of one curved joint
+    curved_pl[remap[curved_src]] = True
     pn, pd_, cen, rms, cntp = moments_fit(w, wl, n_pl)
     flags["n_merged"] = n_merged
     logger.info("merged %d touching coplanar pairs -> %d planes", n_merged, n_pl)
@@ -1264,6 +1324,7 @@ def segment_cloud(
         if len(parent):
             n_pl += len(parent)
             pband = np.r_[pband, pband[parent]]
+            curved_pl = np.r_[curved_pl, curved_pl[parent]]
             pn, pd_, cen, rms, cntp = moments_fit(w, wl, n_pl)
     # ---- carry back to all points ------------------------------------------------------
     lab = wl[inv]
@@ -1272,11 +1333,26 @@ def segment_cloud(
     pn = np.where(ok_pl[:, None], pn, 0.0)
     pd_ = np.where(ok_pl, pd_, np.inf)
     band_f = np.full(n_pl, thr)
+    # a curved joint's plane: offsets from its quadratic surface (fitted on its working
+    # points), so that the band test keeps the ends that bend away from the plane
+    quad = {}
+    for i in np.flatnonzero(curved_pl):
+        qi = w[wl == i]
+        if len(qi) >= 12:
+            quad[int(i)] = _quadric_fit(qi)
+
+    def carry_res():
+        r = _point_plane_res(p, lab, pn, pd_)
+        for i, fit in quad.items():
+            sel = np.flatnonzero(lab == i)
+            r[sel] = np.abs(_quadric_res(p[sel], fit))
+        return r
+
     for _ in range(2):
-        res = _point_plane_res(p, lab, pn, pd_)
+        res = carry_res()
         sig = _robust_sigma(np.where(np.isfinite(res), res, 0.0), lab, n_pl)
         band_f = np.clip(cfg.band_sigma * np.nan_to_num(sig, nan=thr), thr, band_max)
-        res = _point_plane_res(p, lab, pn, pd_)
+        res = carry_res()
         lab = np.where(res <= band_f[np.maximum(lab, 0)], lab, -1)
         # points that failed (or had no plane): try the planes of neighbouring voxels
         fail_idx = np.flatnonzero(lab < 0)
@@ -1348,6 +1424,13 @@ def segment_cloud(
         terms = relief_terms(p, lab, n_pl, cell_m=s_w)
         sig_n = cloud_noise_m(np.where(keep, terms.noise_m, np.nan), cntp)
         ratio = relief_from_terms(terms, max_noise_m=sig_n)[0]
+        # a plane merged from a curved joint's pieces: relief about its quadratic surface,
+        # as the curved merge measured it
+        for i in np.flatnonzero(keep & curved_pl & (ratio > cfg.plane_max_relief_ratio)):
+            qi = p[np.flatnonzero(lab == i)]
+            r2, e2 = _quadric_residual_var(qi[:: max(1, len(qi) // 20000)])
+            if e2 > 0:
+                ratio[i] = np.sqrt(max(r2 - sig_n**2, 0.0)) / (2.0 * np.sqrt(e2))
         nonplanar = keep & (ratio > cfg.plane_max_relief_ratio)
         flags["noise_m"] = sig_n
         flags["n_nonplanar_planes"] = int(nonplanar.sum())
