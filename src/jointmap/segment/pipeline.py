@@ -20,7 +20,8 @@ Method (improving on Liu et al. 2026, Sec. 2.3.2):
    inliers of each plane are split into connected exposures (one plane per exposure);
    region growth into edge points, merging of touching coplanar exposures (and of
    touching pieces of one wavy or curved joint: continuous, no kink, the union still
-   planar for its extent; ``curved_merge_max_deg``), splitting of
+   planar for its extent, a curved one about its quadratic surface;
+   ``curved_merge_max_deg``), splitting of
    a plane into the exposures that a crossing surface separates, carry-back to
    all points by a plane distance test; fragments under ``min_plane_points`` and the
    scanned ground (near-horizontal planes at the cloud's base) and non-planar patches
@@ -229,8 +230,10 @@ class SegmentConfig:
     curved_merge_max_deg : float
         Touching exposures whose normals differ by more than ``merge_angle_deg`` but at
         most this are merged when they are one curved joint: a continuous contact that
-        bends smoothly (no kink, :meth:`_WavyContinuation._sharp` with ``curved``) and a
-        union that passes the ``plane_max_relief_ratio`` test. Default 20, the smallest
+        bends smoothly (no kink, :meth:`_WavyContinuation._sharp` with ``curved``), pieces
+        of the union within this angle of each other, and a union whose relief about its
+        quadratic surface passes the ``plane_max_relief_ratio`` test (the merged plane's
+        carry-back follows that surface). Default 20, the smallest
         separation of two plane-pole sets (``plane_peak_separation_deg``): a curved
         sheet's pieces further apart could be two sets. 0 (or at most
         ``merge_angle_deg``) disables; so does ``plane_max_relief_ratio`` 0.
@@ -577,13 +580,13 @@ class _WavyContinuation:
     ``sigma_w``) at most ``max_ratio``.
 
     With ``curved`` (pieces beyond the coplanar gate, ``curved_merge_max_deg``) the kink
-    test is stricter and the relief test is kept: a cylindrical sheet of radius R bent
-    over a length L has sagitta L^2 / (8 R) and a relief RMS of about L^2 / (27 R) about
-    its plane, so the union passes while L / R <= 27 ``max_ratio`` E / L, E its extent
-    (E = L / sqrt(3) when the bend is its long side: L / R <= 0.23 at 0.015, a 13 deg arc;
-    a sheet elongated along its axis, as a curved joint's trace, may bend further). A
-    union that fails it would be dropped whole by the non-planar test of
-    :func:`segment_cloud`; its pieces are kept instead.
+    test is stricter, the union's pieces stay within ``max_bend_deg`` of each other
+    (``normals``: the pieces' normals), and the relief is measured about the union's
+    least-squares quadratic surface instead of its plane: a cylindrical sheet of radius R
+    bent over a length L has a relief RMS of about L^2 / (27 R) about its plane (it would
+    pass only up to L / R ~ 0.23 at 0.015, a 13 deg arc), but only its roughness about a
+    quadric; broken rock has no smooth second-order shape. :func:`segment_cloud` then
+    measures such a plane's carry-back band and its non-planar test about its quadric too.
     """
 
     def __init__(
