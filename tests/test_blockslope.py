@@ -27,6 +27,16 @@ def test_generator_truth_is_consistent(blockslope):
     assert set(facets["set_id"]) <= {0, 1, 2}
 
 
+def _assert_block_slope_scores(m):
+    """The scores every block-slope segmentation test requires (recall, precision >= 0.9,
+    IoU >= 0.93, dip RMSE <= 0.5 deg, every exposed set found)."""
+    assert m["recall"] >= 0.9
+    assert m["precision"] >= 0.9
+    assert m["mean_iou"] >= 0.93
+    assert m["dip_rmse_deg"] <= 0.5
+    assert m["n_matched_exposed_sets"] == m["n_truth_sets_exposed"]
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_segmentation_on_an_independent_generator(blockslope, seed):
     from jointmap.ingest.outliers import sor_outliers
@@ -43,13 +53,9 @@ def test_segmentation_on_an_independent_generator(blockslope, seed):
     assert kept.sum() <= 0.4 * plain.sum()
     assert kept.mean() < 0.01
     m = blockslope.run_method("jointmap", xyz, facet, facets, sets, seed=seed)
-    assert m["recall"] >= 0.9
-    assert m["precision"] >= 0.9
-    assert m["mean_iou"] >= 0.93
-    assert m["dip_rmse_deg"] <= 0.5
+    _assert_block_slope_scores(m)
     assert m["dip_direction_rmse_deg"] <= 1.0
     assert m["trace_length_rel_error"] <= 0.06
-    assert m["n_matched_exposed_sets"] == m["n_truth_sets_exposed"]
 
 
 def test_write_site_for_the_workflow(blockslope, tmp_path):
@@ -82,11 +88,7 @@ def test_two_stations_with_registration_error(blockslope):
     res = np.abs(np.einsum("ij,ij->i", xyz, f[["nx", "ny", "nz"]].to_numpy()) + f["d"].to_numpy())
     assert np.percentile(res, 99) < 0.03
     m = blockslope.run_method("jointmap", xyz, facet, facets, sets, seed=1)
-    assert m["recall"] >= 0.9
-    assert m["precision"] >= 0.9
-    assert m["mean_iou"] >= 0.93
-    assert m["dip_rmse_deg"] <= 0.5
-    assert m["n_matched_exposed_sets"] == m["n_truth_sets_exposed"]
+    _assert_block_slope_scores(m)
 
 
 def test_param_overrides(blockslope):
@@ -153,8 +155,4 @@ def test_segmentation_of_a_grid_scan(blockslope):
         blockslope.BlockSlope(seed=1, n_rays=100_000, scan_grid=True)
     )
     m = blockslope.run_method("jointmap", xyz, facet, facets, sets, seed=1)
-    assert m["recall"] >= 0.9
-    assert m["precision"] >= 0.9
-    assert m["mean_iou"] >= 0.93
-    assert m["dip_rmse_deg"] <= 0.5
-    assert m["n_matched_exposed_sets"] == m["n_truth_sets_exposed"]
+    _assert_block_slope_scores(m)
