@@ -523,25 +523,27 @@ def _point_plane_res(p: np.ndarray, lab: np.ndarray, n: np.ndarray, d: np.ndarra
     return res
 
 
+def _quadric_terms(c: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Height along the frame's normal and the design matrix (1, u, v, u^2, uv, v^2) of
+    centred points ``c`` in a PCA frame ``vec`` (columns: normal, minor, major axis)."""
+    h, v, u = c @ vec[:, 0], c @ vec[:, 1], c @ vec[:, 2]
+    return h, np.column_stack([np.ones_like(u), u, v, u * u, u * v, v * v])
+
+
 def _quadric_fit(q: np.ndarray):
     """Least-squares quadratic surface h = f(u, v) of points ``q`` in their PCA frame:
-    (centre, frame (columns: normal, minor, major in-plane axis), 6 coefficients of
-    1, u, v, u^2, uv, v^2)."""
+    (centre, frame, 6 coefficients, largest in-plane variance)."""
     c0 = q.mean(axis=0)
-    c = q - c0
-    _, vec = np.linalg.eigh(np.cov(c.T, bias=True))
-    h, v, u = c @ vec[:, 0], c @ vec[:, 1], c @ vec[:, 2]
-    a = np.column_stack([np.ones_like(u), u, v, u * u, u * v, v * v])
-    coef = np.linalg.lstsq(a, h, rcond=None)[0]
-    return c0, vec, coef
+    ev, vec = np.linalg.eigh(np.cov((q - c0).T, bias=True))
+    h, a = _quadric_terms(q - c0, vec)
+    return c0, vec, np.linalg.lstsq(a, h, rcond=None)[0], float(ev[2])
 
 
 def _quadric_res(p: np.ndarray, fit) -> np.ndarray:
     """Offsets of points ``p`` from a :func:`_quadric_fit` surface along its normal."""
-    c0, vec, coef = fit
-    c = p - c0
-    h, v, u = c @ vec[:, 0], c @ vec[:, 1], c @ vec[:, 2]
-    return h - np.column_stack([np.ones_like(u), u, v, u * u, u * v, v * v]) @ coef
+    c0, vec, coef, _ = fit
+    h, a = _quadric_terms(p - c0, vec)
+    return h - a @ coef
 
 
 def _quadric_residual_var(q: np.ndarray) -> tuple[float, float]:
@@ -549,8 +551,7 @@ def _quadric_residual_var(q: np.ndarray) -> tuple[float, float]:
     variance) of points ``q``: a smoothly curved sheet has the relief of its roughness
     there, not of its bend."""
     fit = _quadric_fit(q)
-    ev = np.linalg.eigvalsh(np.cov((q - fit[0]).T, bias=True))
-    return float(np.mean(_quadric_res(q, fit) ** 2)), float(ev[2])
+    return float(np.mean(_quadric_res(q, fit) ** 2)), fit[3]
 
 
 class _UnionFind:
@@ -1346,9 +1347,11 @@ def segment_cloud(
 
     def carry_res():
         r = _point_plane_res(p, lab, pn, pd_)
-        for i, fit in quad.items():
-            sel = np.flatnonzero(lab == i)
-            r[sel] = np.abs(_quadric_res(p[sel], fit))
+        if quad:
+            on = np.flatnonzero(np.isin(lab, list(quad)))  # one pass over the points
+            for i, fit in quad.items():
+                sel = on[lab[on] == i]
+                r[sel] = np.abs(_quadric_res(p[sel], fit))
         return r
 
     for _ in range(2):
