@@ -504,6 +504,10 @@ properties:
         type: boolean
         default: true
         description: split planes into the exposures that points of other surfaces separate
+      split_disconnected:
+        type: boolean
+        default: true
+        description: split each plane's final points into connected exposures (one plane = one exposure)
       roi_grow:
         type: boolean
         default: true

@@ -157,6 +157,7 @@ segment:
   curved_merge_max_deg: 20.0     # touching pieces of one curved joint (smooth bend, no kink) up to
                                  #   this far apart are merged too (0: off)
   split_at_crossings: true       # split planes into the exposures a crossing surface separates
+  split_disconnected: true       # last, split each plane's points into connected exposures
   roi_grow: true                 # guided: grow planes found in the ROIs into the points outside
                                  #   them (a box or a photograph's view cuts exposures)
   merge_distance_m: null         # coplanarity tolerance (m); null: max(3 sigma, 2 s)

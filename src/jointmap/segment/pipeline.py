@@ -84,6 +84,7 @@ from jointmap.segment.planes import (
     relief_from_terms,
     relief_terms,
     split_at_barriers,
+    split_disconnected,
     touching_pairs,
 )
 from jointmap.segment.sets import (
@@ -241,6 +242,12 @@ class SegmentConfig:
         After merging, split a plane into the exposures that points of other surfaces
         (a crossing joint's trace strip, a step) separate
         (:func:`jointmap.segment.planes.split_at_barriers`); scan holes split nothing.
+    split_disconnected : bool
+        Last, split each plane's full-resolution points into connected exposures
+        (connection radius as ``connect_spacings``) and make every part of at least
+        ``min_plane_points`` points but the largest its own plane
+        (:func:`jointmap.segment.planes.split_disconnected`): a band of broken rock or a
+        carried-back point can link coplanar exposures that do not touch.
     normal_shift_share : float
         Points that are not locally planar (mostly those within a neighbourhood radius of an
         edge) take the normal and curvature of the least curved neighbourhood, among those
@@ -337,6 +344,7 @@ class SegmentConfig:
     merge_angle_deg: float = 8.0
     curved_merge_max_deg: float = 20.0
     split_at_crossings: bool = True
+    split_disconnected: bool = True
     roi_grow: bool = True
     normal_shift_share: float = 0.5
     merge_distance_m: float | None = None
@@ -1420,6 +1428,23 @@ def segment_cloud(
                 time.perf_counter() - t_g,
             )
     lab = drop_stray_parts(p, lab, n_pl, cell_m=r_conn, cell_scale=p_sparsity)
+    if cfg.split_disconnected:
+        # one plane = one connected exposure, checked on the final (full-resolution) labels
+        lab, parent = split_disconnected(
+            p,
+            lab,
+            n_pl,
+            radius_m=r_conn,
+            cell_m=s_w,
+            min_size=cfg.min_plane_points,
+            scale=p_sparsity,
+        )
+        flags["n_split_disconnected"] = len(parent)
+        if len(parent):
+            n_pl += len(parent)
+            band_f = np.r_[band_f, band_f[parent]]
+            curved_pl = np.r_[curved_pl, curved_pl[parent]]
+            pn2, pd2, cen, rms, cntp = moments_fit(p, lab, n_pl)
     # ---- drop fragments and the scanned ground, renumber -------------------------------
     cntp = np.bincount(lab[lab >= 0], minlength=n_pl)
     keep = (cntp >= cfg.min_plane_points) & np.isfinite(pn2[:, 0])

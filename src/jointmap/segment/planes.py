@@ -34,6 +34,7 @@ __all__ = [
     "split_at_barriers",
     "grow_beyond",
     "drop_stray_parts",
+    "split_disconnected",
 ]
 
 logger = logging.getLogger(__name__)
@@ -533,6 +534,87 @@ def drop_stray_parts(
             len(np.unique(comp_plane[stray])),
         )
     return lab
+
+
+def split_disconnected(
+    xyz_m: np.ndarray,
+    plane_of: np.ndarray,
+    n_planes: int,
+    *,
+    radius_m: float,
+    cell_m: float,
+    min_size: int,
+    scale: np.ndarray | None = None,
+    k: int = 12,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Split each plane into its spatially connected exposures (DESIGN: one ``plane_id``
+    is one connected exposure).
+
+    Coplanar exposures that do not touch can still share a label: their working voxels
+    were linked through a band of foreign points (broken rock in the plane's band) or a
+    point carried back to a neighbouring voxel's plane. The plane's points are thinned to
+    one per (plane, cell of ``cell_m``); two cells of one plane are connected when their
+    points lie within ``radius_m`` x the smaller local sparsity of the two (``scale``, as
+    :func:`jointmap.segment.pipeline.density_scale`; 1 where not given), among each
+    point's ``k`` nearest thinned points: a sparse exposure (far, grazing) stays whole,
+    while a gap next to a dense exposure is measured in that exposure's spacing. Parts
+    other than the largest that hold at least ``min_size`` points become new planes
+    (numbered from ``n_planes``); smaller parts keep their label
+    (:func:`drop_stray_parts` handles stray ones).
+
+    Returns
+    -------
+    (plane_of, parent) : the relabelled (N,) int64 ndarray and, per new plane
+    ``n_planes + i``, the plane it was split from (int64).
+    """
+    lab = np.asarray(plane_of, np.int64).copy()
+    on = np.flatnonzero(lab >= 0)
+    none = np.zeros(0, np.int64)
+    if len(on) == 0 or n_planes == 0 or not (radius_m > 0 and cell_m > 0):
+        return lab, none
+    q = xyz_m[on]
+    ijk = np.floor((q - q.min(axis=0)) / cell_m).astype(np.int64)
+    dims = ijk.max(axis=0) + 1
+    if float(n_planes) * float(np.prod(dims.astype(float))) >= 2.0**62:
+        logger.warning("split_disconnected: grid too large for int64 keys; skipped")
+        return lab, none
+    key = ((lab[on] * dims[0] + ijk[:, 0]) * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    inv = inv.ravel()
+    rep = q[first]
+    rep_lab = lab[on][first]
+    sc = np.ones(len(rep))
+    if scale is not None:
+        s = np.maximum(np.nan_to_num(np.asarray(scale, float)[on], nan=1.0), 1.0)
+        np.maximum.at(sc, inv, s)
+    kk = min(k + 1, len(rep))
+    if kk < 2:
+        return lab, none
+    dist, nb = cKDTree(rep).query(rep, k=kk, workers=-1)
+    i = np.repeat(np.arange(len(rep)), kk - 1)
+    j = nb[:, 1:].ravel()
+    d = dist[:, 1:].ravel()
+    ok = np.isfinite(d) & (j < len(rep))
+    i, j, d = i[ok], j[ok], d[ok]
+    ok = (rep_lab[i] == rep_lab[j]) & (d <= radius_m * np.minimum(sc[i], sc[j]))
+    g = coo_matrix((np.ones(int(ok.sum()), np.int8), (i[ok], j[ok])), shape=(len(rep),) * 2)
+    n_comp, comp = connected_components(g, directed=False)
+    comp_pts = np.bincount(comp[inv], minlength=n_comp)
+    comp_plane = np.zeros(n_comp, np.int64)
+    comp_plane[comp] = rep_lab
+    # largest part of each plane keeps its id; other parts of >= min_size get new ids
+    o = np.lexsort((-comp_pts, comp_plane))
+    first_part = np.r_[True, comp_plane[o][1:] != comp_plane[o][:-1]]
+    cand = o[~first_part & (comp_pts[o] >= min_size)]
+    if len(cand) == 0:
+        return lab, none
+    new = np.full(n_comp, -1, np.int64)
+    new[cand] = n_planes + np.arange(len(cand))
+    pt_new = new[comp[inv]]
+    moved = pt_new >= 0
+    lab[on[moved]] = pt_new[moved]
+    logger.info("split %d disconnected exposures off their planes", len(cand))
+    return lab, comp_plane[cand]
 
 
 def contact_edges(

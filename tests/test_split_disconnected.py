@@ -1,0 +1,93 @@
+"""split_disconnected: one plane_id = one spatially connected exposure (DESIGN.md)."""
+
+import numpy as np
+
+from jointmap.segment.planes import split_disconnected
+
+
+def _square(x0, size, spacing, rng):
+    """Points on z = 0 in [x0, x0 + size] x [0, size], jittered grid of ``spacing``."""
+    g = np.arange(0.0, size, spacing)
+    u, v = np.meshgrid(g, g, indexing="ij")
+    xy = np.c_[u.ravel() + x0, v.ravel()] + rng.uniform(-0.2, 0.2, (u.size, 2)) * spacing
+    return np.c_[xy, rng.normal(0.0, 0.001, u.size)]
+
+
+def test_coplanar_pieces_across_a_gap_become_two_planes():
+    rng = np.random.default_rng(0)
+    a = _square(0.0, 1.0, 0.02, rng)  # 2500 points
+    b = _square(1.3, 0.6, 0.02, rng)  # 900 points, 30 cm (15 spacings) away
+    xyz = np.r_[a, b]
+    lab = np.zeros(len(xyz), np.int64)
+    out, parent = split_disconnected(xyz, lab, 1, radius_m=0.05, cell_m=0.02, min_size=200)
+    assert parent.tolist() == [0]
+    # the larger piece keeps id 0, the other is plane 1, point for point
+    assert np.all(out[: len(a)] == 0) and np.all(out[len(a) :] == 1)
+
+
+def test_touching_pieces_small_parts_and_unlabelled_points_stay():
+    rng = np.random.default_rng(1)
+    a = _square(0.0, 1.0, 0.02, rng)
+    b = _square(1.01, 0.6, 0.02, rng)  # 2-4 cm gap: within the 5 cm connection radius
+    c = _square(3.0, 0.2, 0.02, rng)  # 100 points far away: below min_size
+    d = _square(5.0, 0.5, 0.02, rng)  # unlabelled
+    xyz = np.r_[a, b, c, d]
+    lab = np.r_[np.zeros(len(a) + len(b) + len(c), np.int64), np.full(len(d), -1)]
+    out, parent = split_disconnected(xyz, lab, 1, radius_m=0.05, cell_m=0.02, min_size=200)
+    assert len(parent) == 0
+    assert np.array_equal(out, lab)
+
+
+def test_two_planes_split_independently_and_number_after_n_planes():
+    rng = np.random.default_rng(2)
+    pieces = [_square(x, 0.5, 0.02, rng) for x in (0.0, 1.0, 3.0, 4.0)]
+    xyz = np.concatenate(pieces)
+    lab = np.concatenate([np.full(len(p), i // 2, np.int64) for i, p in enumerate(pieces)])
+    # pieces 0, 1 are plane 0, pieces 2, 3 plane 1; equal sizes: each plane keeps one
+    out, parent = split_disconnected(xyz, lab, 2, radius_m=0.05, cell_m=0.02, min_size=200)
+    assert sorted(parent.tolist()) == [0, 1]
+    ids = [set(np.unique(out[s : s + len(p)]).tolist()) for s, p in _offsets(pieces)]
+    assert all(len(i) == 1 for i in ids)
+    flat = [i.pop() for i in ids]
+    assert len(set(flat)) == 4 and set(flat) == {0, 1, 2, 3}
+    assert {flat[0], flat[1]} & {0} and {flat[2], flat[3]} & {1}
+
+
+def _offsets(pieces):
+    s = 0
+    for p in pieces:
+        yield s, p
+        s += len(p)
+
+
+def test_sparse_exposure_stays_whole_at_its_own_spacing():
+    # a sparse exposure (10 cm spacing, as far from the scanner) beside a dense one; with
+    # the local sparsity (3 there) its points connect, without it it breaks into points
+    rng = np.random.default_rng(3)
+    dense = _square(0.0, 1.0, 0.02, rng)
+    sparse = _square(1.0, 1.8, 0.1, rng)
+    xyz = np.r_[dense, sparse]
+    lab = np.zeros(len(xyz), np.int64)
+    scale = np.r_[np.ones(len(dense)), np.full(len(sparse), 3.0)]
+    kw = dict(radius_m=0.05, cell_m=0.02, min_size=20)
+    out, parent = split_disconnected(xyz, lab, 1, scale=scale, **kw)
+    assert len(parent) == 0 and np.all(out == 0)
+    out, parent = split_disconnected(xyz, lab, 1, scale=None, **kw)
+    assert np.all(out[: len(dense)] == 0)  # the dense piece is the largest part
+    # the sparse points are isolated (>= 6 cm apart): parts of one point, below min_size
+    assert len(parent) == 0
+
+
+def test_sparse_piece_across_a_gap_is_measured_at_the_dense_spacing():
+    # the gap (20 cm) is within radius x 3 of the sparse side but not of the dense side
+    rng = np.random.default_rng(4)
+    dense = _square(0.0, 1.0, 0.02, rng)
+    sparse = _square(1.2, 1.8, 0.06, rng)
+    xyz = np.r_[dense, sparse]
+    lab = np.zeros(len(xyz), np.int64)
+    scale = np.r_[np.ones(len(dense)), np.full(len(sparse), 5.0)]
+    out, parent = split_disconnected(
+        xyz, lab, 1, radius_m=0.05, cell_m=0.02, min_size=200, scale=scale
+    )
+    assert parent.tolist() == [0]
+    assert np.all(out[: len(dense)] == 0) and np.all(out[len(dense) :] == 1)
