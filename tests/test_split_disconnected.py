@@ -60,34 +60,35 @@ def _offsets(pieces):
         s += len(p)
 
 
+def _dense_and_sparse(seed, *, x0, spacing, sparsity):
+    """A dense 1 m square (2 cm spacing) and a sparse 1.8 m one from ``x0``, one label;
+    the sparse points carry local sparsity ``sparsity``."""
+    rng = np.random.default_rng(seed)
+    dense = _square(0.0, 1.0, 0.02, rng)
+    sparse = _square(x0, 1.8, spacing, rng)
+    scale = np.r_[np.ones(len(dense)), np.full(len(sparse), sparsity)]
+    xyz = np.r_[dense, sparse]
+    return xyz, np.zeros(len(xyz), np.int64), scale, len(dense)
+
+
 def test_sparse_exposure_stays_whole_at_its_own_spacing():
     # a sparse exposure (10 cm spacing, as far from the scanner) beside a dense one; with
     # the local sparsity (3 there) its points connect, without it it breaks into points
-    rng = np.random.default_rng(3)
-    dense = _square(0.0, 1.0, 0.02, rng)
-    sparse = _square(1.0, 1.8, 0.1, rng)
-    xyz = np.r_[dense, sparse]
-    lab = np.zeros(len(xyz), np.int64)
-    scale = np.r_[np.ones(len(dense)), np.full(len(sparse), 3.0)]
+    xyz, lab, scale, n_dense = _dense_and_sparse(3, x0=1.0, spacing=0.1, sparsity=3.0)
     kw = dict(radius_m=0.05, cell_m=0.02, min_size=20)
     out, parent = split_disconnected(xyz, lab, 1, scale=scale, **kw)
     assert len(parent) == 0 and np.all(out == 0)
     out, parent = split_disconnected(xyz, lab, 1, scale=None, **kw)
-    assert np.all(out[: len(dense)] == 0)  # the dense piece is the largest part
+    assert np.all(out[:n_dense] == 0)  # the dense piece is the largest part
     # the sparse points are isolated (>= 6 cm apart): parts of one point, below min_size
     assert len(parent) == 0
 
 
 def test_sparse_piece_across_a_gap_is_measured_at_the_dense_spacing():
     # the gap (20 cm) is within radius x 3 of the sparse side but not of the dense side
-    rng = np.random.default_rng(4)
-    dense = _square(0.0, 1.0, 0.02, rng)
-    sparse = _square(1.2, 1.8, 0.06, rng)
-    xyz = np.r_[dense, sparse]
-    lab = np.zeros(len(xyz), np.int64)
-    scale = np.r_[np.ones(len(dense)), np.full(len(sparse), 5.0)]
+    xyz, lab, scale, n_dense = _dense_and_sparse(4, x0=1.2, spacing=0.06, sparsity=5.0)
     out, parent = split_disconnected(
         xyz, lab, 1, radius_m=0.05, cell_m=0.02, min_size=200, scale=scale
     )
     assert parent.tolist() == [0]
-    assert np.all(out[: len(dense)] == 0) and np.all(out[len(dense) :] == 1)
+    assert np.all(out[:n_dense] == 0) and np.all(out[n_dense:] == 1)

@@ -1335,8 +1335,7 @@ def segment_cloud(
         flags["n_split_at_crossings"] = len(parent)
         if len(parent):
             n_pl += len(parent)
-            pband = np.r_[pband, pband[parent]]
-            curved_pl = np.r_[curved_pl, curved_pl[parent]]
+            pband, curved_pl = _with_parents(parent, pband, curved_pl)
             pn, pd_, cen, rms, cntp = moments_fit(w, wl, n_pl)
     # ---- carry back to all points ------------------------------------------------------
     lab = wl[inv]
@@ -1442,8 +1441,7 @@ def segment_cloud(
         flags["n_split_disconnected"] = len(parent)
         if len(parent):
             n_pl += len(parent)
-            band_f = np.r_[band_f, band_f[parent]]
-            curved_pl = np.r_[curved_pl, curved_pl[parent]]
+            band_f, curved_pl = _with_parents(parent, band_f, curved_pl)
             pn2, pd2, cen, rms, cntp = moments_fit(p, lab, n_pl)
     # ---- drop fragments and the scanned ground, renumber -------------------------------
     cntp = np.bincount(lab[lab >= 0], minlength=n_pl)
@@ -1520,6 +1518,12 @@ def segment_cloud(
     )
     flags["rqd_total_pct"] = float(sets["rqd_pct"].iloc[0]) if len(sets) else float("nan")
     return finish(planes, sets)
+
+
+def _with_parents(parent, *per_plane):
+    """Per-plane arrays extended by the planes split off ``parent`` (each new plane takes
+    its parent's value)."""
+    return tuple(np.r_[a, a[parent]] for a in per_plane)
 
 
 def _points_of_planes(p, lab, roi_act, n_pl):

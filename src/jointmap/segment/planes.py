@@ -602,19 +602,31 @@ def split_disconnected(
     comp_pts = np.bincount(comp[inv], minlength=n_comp)
     comp_plane = np.zeros(n_comp, np.int64)
     comp_plane[comp] = rep_lab
-    # largest part of each plane keeps its id; other parts of >= min_size get new ids
-    o = np.lexsort((-comp_pts, comp_plane))
-    first_part = np.r_[True, comp_plane[o][1:] != comp_plane[o][:-1]]
-    cand = o[~first_part & (comp_pts[o] >= min_size)]
-    if len(cand) == 0:
+    new, parent = _new_part_ids(comp_plane, comp_pts, n_planes, min_size)
+    if len(parent) == 0:
         return lab, none
-    new = np.full(n_comp, -1, np.int64)
-    new[cand] = n_planes + np.arange(len(cand))
     pt_new = new[comp[inv]]
     moved = pt_new >= 0
     lab[on[moved]] = pt_new[moved]
-    logger.info("split %d disconnected exposures off their planes", len(cand))
-    return lab, comp_plane[cand]
+    logger.info("split %d disconnected exposures off their planes", len(parent))
+    return lab, parent
+
+
+def _new_part_ids(
+    part_plane: np.ndarray, part_size: np.ndarray, n_planes: int, min_size: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """New plane ids of the parts of planes: the largest part of each plane keeps its
+    plane's id (-1 here); every other part of at least ``min_size`` points becomes plane
+    ``n_planes + i``. Returns (new id per part, parent plane per new plane)."""
+    part_plane = np.asarray(part_plane, np.int64)
+    new = np.full(len(part_plane), -1, np.int64)
+    if len(part_plane) == 0:
+        return new, np.zeros(0, np.int64)
+    o = np.lexsort((-np.asarray(part_size), part_plane))
+    first = np.r_[True, part_plane[o][1:] != part_plane[o][:-1]]
+    cand = o[~first & (np.asarray(part_size)[o] >= min_size)]
+    new[cand] = n_planes + np.arange(len(cand))
+    return new, part_plane[cand]
 
 
 def contact_edges(
@@ -922,14 +934,9 @@ def split_at_barriers(
     key = lab[sel] * (comp.max() + 1) + comp[sel]
     uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
     pl = uk // (comp.max() + 1)
-    # largest part of each plane keeps its id; other parts of >= min_size get new ids
-    o = np.lexsort((-cnt, pl))
-    first = np.r_[True, pl[o][1:] != pl[o][:-1]]
-    new = np.full(len(uk), -1, np.int64)
-    cand = o[~first & (cnt[o] >= min_size)]
-    new[cand] = n_planes + np.arange(len(cand))
+    new, parent = _new_part_ids(pl, cnt, n_planes, min_size)
     moved = new[inv] >= 0
     lab[sel[moved]] = new[inv][moved]
-    if len(cand):
-        logger.info("split %d plane exposures at crossing surfaces", len(cand))
-    return lab, pl[cand].astype(np.int64)
+    if len(parent):
+        logger.info("split %d plane exposures at crossing surfaces", len(parent))
+    return lab, parent
