@@ -530,6 +530,12 @@ properties:
         maximum: 1
         default: 0.015
         description: largest noise-corrected relief / extent of a plane (0 keeps all)
+      plane_max_scatter_ratio:
+        type: number
+        minimum: 0
+        maximum: 1000
+        default: 6.0
+        description: largest scatter within a plane / the planes' median (0 keeps all)
       min_points:
         type: integer
         minimum: 3

@@ -164,6 +164,8 @@ segment:
   min_plane_points: 200          # planes with fewer points are dropped
   plane_max_relief_ratio: 0.015  # planes whose noise-corrected relief (RMS) exceeds this share of
                                  #   their extent are not planar: points unassigned (0: keep all)
+  plane_max_scatter_ratio: 6.0   # planes whose scatter between neighbours exceeds this multiple of
+                                 #   the planes' median are broken rock: unassigned (0: keep all)
   ground_max_dip_deg: 5.0        # near-horizontal planes at the toe level are the scanned ground
   ground_band_m: 0.5             #   (within this of the cloud's 1st-percentile height; only when
                                  #   the cloud rises >= 5 m), and are dropped

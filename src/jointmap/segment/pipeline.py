@@ -78,11 +78,13 @@ from jointmap.segment.planes import (
     drop_stray_parts,
     fit_plane_lsq,
     fit_plane_msac,
+    group_median,
     grow_beyond,
     grow_labels,
     moments_fit,
     relief_from_terms,
     relief_terms,
+    same_label_scatter_m,
     split_at_barriers,
     split_disconnected,
     touching_pairs,
@@ -273,6 +275,14 @@ class SegmentConfig:
         point-weighted median, :func:`jointmap.segment.planes.cloud_noise_m`). Touching
         exposures of one wavy surface (continuous, no kink) whose union passes this test
         are merged. 0 disables both.
+    plane_max_scatter_ratio : float
+        Broken rock that is planar on the whole but rough between neighbouring points:
+        planes whose median off-plane scatter within their own points
+        (:func:`jointmap.segment.planes.same_label_scatter_m` on the working set) exceeds
+        this multiple of the cloud's (the point-weighted median over the planes) are
+        dropped, their points unassigned. 6: on the nine benchmark sites the joint facets
+        reach 4.6 x (far, grazing-incidence facets: range noise grows with range and
+        incidence), broken-rock planes 1.1-8 x. 0 disables.
     ground_max_dip_deg, ground_band_m : float
         The scanned ground (bench, toe platform): planes dipping at most
         ``ground_max_dip_deg`` whose centroid lies within ``ground_band_m`` of the cloud's
@@ -350,6 +360,7 @@ class SegmentConfig:
     merge_distance_m: float | None = None
     min_plane_points: int = 200
     plane_max_relief_ratio: float = 0.015
+    plane_max_scatter_ratio: float = 6.0
     ground_max_dip_deg: float = 5.0
     ground_band_m: float = 0.5
     min_points: int = 500
@@ -404,6 +415,11 @@ class SegmentConfig:
         if not 0 <= self.normal_shift_share <= 1:
             raise ValueError(
                 f"SegmentConfig.normal_shift_share must be in [0, 1], got {self.normal_shift_share}"
+            )
+        if not self.plane_max_scatter_ratio >= 0:
+            raise ValueError(
+                "SegmentConfig.plane_max_scatter_ratio must be >= 0, got "
+                f"{self.plane_max_scatter_ratio}"
             )
         if not self.plane_max_relief_ratio >= 0:
             raise ValueError(
@@ -1470,6 +1486,31 @@ def segment_cloud(
             int(nonplanar.sum()),
             cfg.plane_max_relief_ratio,
             int(cntp[nonplanar].sum()),
+        )
+    if cfg.plane_max_scatter_ratio > 0 and keep.any():
+        # broken rock planar on the whole but rough between neighbours: scatter within the
+        # plane's own points on the working set (one full-resolution point per voxel
+        # gives the voxel's label) against the cloud's, the planes' point-weighted median
+        first = np.full(len(w), -1, np.int64)
+        first[inv[::-1]] = np.arange(len(inv) - 1, -1, -1)
+        lab_w = np.where(first >= 0, lab[np.maximum(first, 0)], -1)
+        lab_w = np.where((lab_w >= 0) & keep[np.maximum(lab_w, 0)], lab_w, -1)
+        scat_w = same_label_scatter_m(w, geo.knn_idx, lab_w)
+        okw = np.isfinite(scat_w)
+        scatter = group_median(scat_w[okw], lab_w[okw], n_pl)
+        ref = cloud_noise_m(np.where(keep, scatter, np.nan), cntp)
+        rough = keep & (scatter > cfg.plane_max_scatter_ratio * ref)
+        flags["plane_scatter_m"] = ref
+        flags["n_rough_planes"] = int(rough.sum())
+        flags["n_rough_points"] = int(cntp[rough].sum())
+        keep &= ~rough
+        logger.info(
+            "%d rough planes (scatter > %.1f x the planes' median %.4f m, %d points) left "
+            "unassigned",
+            int(rough.sum()),
+            cfg.plane_max_scatter_ratio,
+            ref,
+            int(cntp[rough].sum()),
         )
     z_low, z_high = np.percentile(p[:: max(1, len(p) // 1_000_000), 2], [1.0, 99.0])
     if cfg.ground_max_dip_deg > 0 and z_high - z_low >= 10.0 * cfg.ground_band_m:

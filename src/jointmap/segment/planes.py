@@ -19,6 +19,7 @@ from jointmap.segment.normals import voxel_downsample
 
 __all__ = [
     "PlaneFit",
+    "same_label_scatter_m",
     "fit_plane_lsq",
     "fit_plane_msac",
     "connected_exposures",
@@ -686,6 +687,51 @@ def _group_cov(
             cov[:, a, b] = v
             cov[:, b, a] = v
     return cnt, cen, cov
+
+
+def same_label_scatter_m(
+    xyz_m: np.ndarray, knn_idx: np.ndarray, label: np.ndarray, *, min_neighbours: int = 6
+) -> np.ndarray:
+    """Off-plane scatter of each point's neighbourhood within its own plane.
+
+    sqrt(lambda3) of the covariance of those of the point's k nearest neighbours
+    (``knn_idx``, column 0 the point itself) that carry its label (Pauly et al. 2002:
+    lambda3 the smallest eigenvalue), so that the scatter is measured on the plane's own
+    surface, not across its edge. On a planar surface it is the range noise (times
+    ~sqrt((k - 3) / k)); on broken rock it adds the relief between neighbours.
+
+    Parameters
+    ----------
+    xyz_m : (M, 3) ndarray
+        Points (local origin), metres.
+    knn_idx : (M, k) int ndarray
+    label : (M,) int ndarray
+        Plane per point, -1 none.
+    min_neighbours : int
+        Fewer same-label neighbours (the point included) give NaN.
+
+    Returns
+    -------
+    (M,) float64 ndarray
+        Metres; NaN for unlabelled points and too few neighbours.
+    """
+    xyz_m = np.asarray(xyz_m, np.float64)
+    label = np.asarray(label, np.int64)
+    out = np.full(len(xyz_m), np.nan)
+    chunk = 50_000
+    for s0 in range(0, len(xyz_m), chunk):
+        sl = slice(s0, min(s0 + chunk, len(xyz_m)))
+        nb = knn_idx[sl]
+        own = label[sl, None]
+        m = ((label[nb] == own) & (own >= 0)).astype(np.float64)
+        cnt = m.sum(axis=1)
+        q = xyz_m[nb]
+        mu = np.einsum("nk,nki->ni", m, q) / np.maximum(cnt, 1.0)[:, None]
+        d = (q - mu[:, None, :]) * m[..., None]
+        cov = np.einsum("nki,nkj->nij", d, d) / np.maximum(cnt, 1.0)[:, None, None]
+        lam3 = np.linalg.eigvalsh(cov)[:, 0]
+        out[sl] = np.where(cnt >= min_neighbours, np.sqrt(np.clip(lam3, 0.0, None)), np.nan)
+    return out
 
 
 def group_median(values: np.ndarray, label: np.ndarray, n_labels: int) -> np.ndarray:
