@@ -243,6 +243,8 @@ ACC_COLS = [
     ("dip_direction_rmse_axial_deg", "dip dir. RMSE ° (axial)", "{:.2f}"),
     ("spacing_rel_error", "spacing err.", "{:.1%}"),
     ("spacing_rel_error_all", "spacing err. (all instances)", "{:.1%}"),
+    ("set_orientation_error_deg", "set orient. err. °", "{:.2f}"),
+    ("set_orientation_error_seen_deg", "set orient. err. ° (seen facets)", "{:.2f}"),
     ("trace_length_rel_error", "trace err.", "{:.1%}"),
     ("jrc_rmse", "JRC RMSE", "{:.2f}"),
     ("aperture_rmse_mm", "aperture RMSE mm", "{:.2f}"),
@@ -380,6 +382,11 @@ NOTES = """## Reading the numbers
   `jointmap.params.spacing.normal_set_spacing`). The mean gap is (t_last - t_first) /
   (J - 1), so it is set by the extreme joints and by J: one spurious joint (a wall plane
   in the set) or one missed joint of the few (5-12) seen per set moves it by 10-25 %.
+* Set orientation: the angle between each matched set's mean normal and the truth's:
+  'set orient. err.' against the truth set table (the generator's Fisher mean over all
+  facets of the set, also those of a few points that no scan resolves), '(seen facets)'
+  against the Fisher mean of the set's facets of >= 200 points, the joints the spacing
+  truth counts too (`evaluate_segmentation`: `set_orientation_error_seen_deg`).
 * Trace length: maximum extension of the plane's points on its plane (paper, Table 2) on
   both sides: the truth uses the facet's scanned points (`trace_length_m`; the whole
   exposure on the model raster is `trace_length_model_m`). The remaining error follows

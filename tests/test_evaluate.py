@@ -92,6 +92,39 @@ def test_evaluate_segmentation_hand_values():
     assert m["set_orientation_error_deg"] == pytest.approx(2.0)
 
 
+def test_set_orientation_against_the_seen_facets():
+    # set 0: two facets of 300 points dipping 30 deg to 000 and one of 50 points dipping
+    # 10 deg; the truth table's mean (over all facets) dips 23 deg, the predicted set 30:
+    # 7 deg off the table, 0 deg off the mean of the facets the scan saw (>= 200 points)
+    def nrm(dip):
+        return [0.0, np.sin(np.radians(dip)), np.cos(np.radians(dip))]
+
+    tf = pd.DataFrame(
+        {
+            "facet_id": [0, 1, 2],
+            "set_id": [0, 0, 0],
+            "n_points": [300, 300, 50],
+            "dip": [30.0, 30.0, 10.0],
+            "dip_direction": [0.0, 0.0, 0.0],
+            "trace_length_m": [3.0, 3.0, 1.0],
+        }
+    )
+    tf[["nx", "ny", "nz"]] = [nrm(30.0), nrm(30.0), nrm(10.0)]
+    truth = np.array([0] * 300 + [1] * 300 + [2] * 50)
+    pp = tf.rename(columns={"facet_id": "plane_id"}).iloc[:2]
+    pred = np.array([0] * 300 + [1] * 300 + [-1] * 50)
+    ts = pd.DataFrame({"set_id": [0], "dip": [23.0], "dip_direction": [0.0]})
+    ps = pd.DataFrame({"set_id": [0], "dip": [30.0], "dip_direction": [0.0]})
+    m = evaluate_segmentation(truth, pred, tf, pp, ts, ps, min_points=200)
+    assert m["set_orientation_error_deg"] == pytest.approx(7.0)
+    assert m["set_orientation_error_seen_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert m["sets"][0]["orientation_error_seen_deg"] == pytest.approx(0.0, abs=1e-6)
+    # a predicted set 5 deg steeper is 5 deg off the seen facets
+    ps["dip"] = 35.0
+    m = evaluate_segmentation(truth, pred, tf, pp, ts, ps, min_points=200)
+    assert m["set_orientation_error_seen_deg"] == pytest.approx(5.0)
+
+
 def test_evaluate_no_prediction_is_flagged_not_crashing():
     truth = np.array([0] * 300)
     tf, pp = _tables()

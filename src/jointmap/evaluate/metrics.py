@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from jointmap.params.fisher import fisher_stats
 from jointmap.synth.truth import joint_scanline_spacing
 
 logger = logging.getLogger(__name__)
@@ -203,6 +204,23 @@ def seen_joint_spacing_m(
     return float(gaps.mean()) if len(gaps) else math.nan
 
 
+def _seen_set_angle_deg(
+    truth_facets: pd.DataFrame, set_id: int, pred_normal: np.ndarray, min_points: int
+) -> float:
+    """Axial angle (deg) between a predicted set mean and the Fisher mean of the truth
+    facets of the set that the scan saw (>= ``min_points`` points, as the spacing truth
+    counts them); NaN without such facets or normal columns."""
+    need = {"set_id", "n_points", "nx", "ny", "nz"}
+    if not need.issubset(truth_facets.columns):
+        return math.nan
+    f = truth_facets[(truth_facets["set_id"] == set_id) & (truth_facets["n_points"] >= min_points)]
+    if not len(f):
+        return math.nan
+    m = fisher_stats(f[["nx", "ny", "nz"]].to_numpy(float)).mean_normal
+    c = abs(float(np.dot(m, pred_normal))) / (np.linalg.norm(m) * np.linalg.norm(pred_normal))
+    return float(np.degrees(np.arccos(min(c, 1.0))))
+
+
 def evaluate_segmentation(
     truth_facet: np.ndarray,
     pred_plane: np.ndarray,
@@ -233,7 +251,10 @@ def evaluate_segmentation(
     dict
         recall, precision, mean_iou, dip_rmse_deg, dip_direction_rmse_deg (wrapped),
         normal_angle_rmse_deg, trace_length_rel_error, jrc_rmse, aperture_rmse_mm,
-        spacing_rel_error (mean over matched sets), set_orientation_error_deg (per set),
+        spacing_rel_error (mean over matched sets), set_orientation_error_deg (against the
+        truth set table's mean, which the generator takes over all facets of the set, also
+        those of a few points; per set and mean), set_orientation_error_seen_deg (against
+        the Fisher mean of the set's facets of >= ``min_points`` points, those the scan saw),
         counts, and ``flags`` (reasons a figure could not be computed). With truth facets
         that carry ``set_id`` (and ``joint_id``, centroids, areas), also
         ``n_truth_sets_exposed`` (truth sets with at least ``min_set_facets`` facets of
@@ -334,8 +355,10 @@ def evaluate_segmentation(
             truth_sets = truth_sets[truth_sets["set_id"] >= 0]
         tnorm = _set_normals(truth_sets) if len(truth_sets) else np.zeros((0, 3))
         has_ref = {"ref_x", "ref_y", "ref_z"}.issubset(truth_sets.columns)
+        pnorm = _set_normals(pred_sets) if len(pred_sets) else np.zeros((0, 3))
         for i, j, ang in _match_sets(truth_sets, pred_sets, set_match_deg):
             ts, ps_ = truth_sets.iloc[i], pred_sets.iloc[j]
+            ang_seen = _seen_set_angle_deg(truth_facets, int(ts["set_id"]), pnorm[j], min_points)
             p_sp = float(ps_.get("spacing_mean_m", math.nan))
             t_sp = math.nan
             if has_ref:
@@ -351,6 +374,7 @@ def evaluate_segmentation(
                     "truth_set_id": int(ts["set_id"]),
                     "pred_set_id": int(ps_["set_id"]),
                     "orientation_error_deg": ang,
+                    "orientation_error_seen_deg": ang_seen,
                     "spacing_true_m": t_sp,
                     "spacing_pred_m": p_sp,
                     "spacing_rel_error": abs(p_sp - t_sp) / t_sp if t_sp > 0 else math.nan,
@@ -369,6 +393,9 @@ def evaluate_segmentation(
     out["spacing_rel_error"] = _mean([s["spacing_rel_error"] for s in per_set])
     out["spacing_rel_error_all"] = _mean([s["spacing_rel_error_all"] for s in per_set])
     out["set_orientation_error_deg"] = _mean([s["orientation_error_deg"] for s in per_set])
+    out["set_orientation_error_seen_deg"] = _mean(
+        [s["orientation_error_seen_deg"] for s in per_set]
+    )
     out["flags"] = flags
     logger.info(
         "evaluate: %d/%d facets matched (recall %.3f, precision %.3f, mean IoU %.3f)",
