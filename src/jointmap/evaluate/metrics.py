@@ -217,8 +217,7 @@ def _seen_set_angle_deg(
     if not len(f):
         return math.nan
     m = fisher_stats(f[["nx", "ny", "nz"]].to_numpy(float)).mean_normal
-    c = abs(float(np.dot(m, pred_normal))) / (np.linalg.norm(m) * np.linalg.norm(pred_normal))
-    return float(np.degrees(np.arccos(min(c, 1.0))))
+    return float(axial_angle_deg(m, pred_normal)[0])
 
 
 def evaluate_segmentation(

@@ -282,7 +282,7 @@ class SegmentConfig:
         this multiple of the cloud's (the point-weighted median over the planes) are
         dropped, their points unassigned. 6: on the nine benchmark sites the joint facets
         reach 4.6 x (far, grazing-incidence facets: range noise grows with range and
-        incidence), broken-rock planes 1.1-8 x. 0 disables.
+        incidence), broken-rock planes 0.97-8.1 x. 0 disables.
     ground_max_dip_deg, ground_band_m : float
         The scanned ground (bench, toe platform): planes dipping at most
         ``ground_max_dip_deg`` whose centroid lies within ``ground_band_m`` of the cloud's
@@ -1491,10 +1491,10 @@ def segment_cloud(
         # broken rock planar on the whole but rough between neighbours: scatter within the
         # plane's own points on the working set (one full-resolution point per voxel
         # gives the voxel's label) against the cloud's, the planes' point-weighted median
-        first = np.full(len(w), -1, np.int64)
-        first[inv[::-1]] = np.arange(len(inv) - 1, -1, -1)
-        lab_w = np.where(first >= 0, lab[np.maximum(first, 0)], -1)
-        lab_w = np.where((lab_w >= 0) & keep[np.maximum(lab_w, 0)], lab_w, -1)
+        # (points grown beyond the ROIs are appended after the len(inv) working-set ones)
+        lab0 = lab[: len(inv)]
+        lab_w = np.full(len(w), -1, np.int64)
+        lab_w[inv] = np.where((lab0 >= 0) & keep[np.maximum(lab0, 0)], lab0, -1)
         scat_w = same_label_scatter_m(w, geo.knn_idx, lab_w)
         okw = np.isfinite(scat_w)
         scatter = group_median(scat_w[okw], lab_w[okw], n_pl)
