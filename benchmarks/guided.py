@@ -32,7 +32,9 @@ much of the face as on real slopes, plus the four scenarios at 300 k points for 
      version of this benchmark).
 
 Accuracy with :func:`jointmap.evaluate.evaluate_segmentation` (recall, mean IoU, dip and
-dip-direction RMSE, spacing error). Times: wall and process CPU seconds (all threads) per
+dip-direction RMSE, spacing error), and recall over the set facets in the photographs' field
+of view (:func:`facets_in_view`, true cameras), the part of the slope guidance can reach.
+Times: wall and process CPU seconds (all threads) per
 stage; the speed-up is unguided / guided segmentation CPU time (the paper's "segmentation +
 parameters"; the machine is shared, so CPU time is the steadier figure). ``--profile``
 adds the top functions of a cProfile of the guided and unguided segmentation runs.
@@ -331,6 +333,23 @@ def truth3d_rois(site: Site, margin: float = 0.10, min_points: int = 200) -> lis
     return out
 
 
+def facets_in_view(fid: np.ndarray, xyz: np.ndarray, cams, *, min_share: float = 0.5):
+    """Truth facets with at least ``min_share`` of their points inside the frame of at
+    least one camera (field of view only, no occlusion test): the part of the slope the
+    photographs can guide. Returns the facet ids (sorted int array)."""
+    from jointmap.roi.project import project_points
+
+    seen = np.zeros(len(xyz), bool)
+    for cam in cams.values():
+        uv, _ = project_points(cam, xyz)  # NaN behind the camera: compares False
+        u, v = uv[:, 0], uv[:, 1]
+        seen |= (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+    ok = fid >= 0
+    n_all = np.bincount(fid[ok])
+    n_seen = np.bincount(fid[ok & seen], minlength=len(n_all))
+    return np.flatnonzero((n_all > 0) & (n_seen >= min_share * np.maximum(n_all, 1)))
+
+
 def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
     scenario, n = spec.split(":")
     d = prepare(scenario, int(n), a.seed, a.n_images, *a.image_size)
@@ -342,6 +361,15 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
     reg = {**base, **img["stats"]}
     print(reg, file=sys.stderr, flush=True)
     cams, det = img["cams"], img["det"]
+    # set facets (>= 200 points) in the photographs' field of view (true cameras)
+    tf = site.tf.set_index("facet_id")
+    in_view = set(facets_in_view(site.fid, site.xyz, img["truth_cams"]).tolist())
+    n_fac = np.bincount(site.fid[site.fid >= 0])
+    set_big = {
+        int(f) for f in np.flatnonzero(n_fac >= 200) if f in tf.index and tf.loc[f, "set_id"] >= 0
+    }
+    view_big = set_big & in_view
+    reg["set_facets_in_view"] = f"{len(view_big)}/{len(set_big)}"
     for mode in a.modes:
         row = {**base, "mode": MODE_NAMES[mode]}
         prof = a.profile and mode in ("unguided", "labels")
@@ -380,6 +408,10 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
         if unguided and "segment_cpu_s" in r:
             r["seg_speedup_cpu"] = unguided[0]["segment_cpu_s"] / r["segment_cpu_s"]
             r["seg_speedup_wall"] = unguided[0]["segment_wall_s"] / r["segment_wall_s"]
+        if "_matches" in r:
+            # recall over the set facets the photographs see: where guidance is possible
+            hit = view_big & set(r["_matches"])
+            r["recall_in_view"] = len(hit) / len(view_big) if view_big else np.nan
         if unguided and "_matches" in r:
             # mean IoU over the set facets that this mode and the unguided run both match
             mu, mr = unguided[0]["_matches"], r["_matches"]
@@ -421,7 +453,8 @@ def main(argv=None) -> int:
         regs.append(g)
         profiles += p
     A = pd.DataFrame(rows)
-    acc = ["scenario", "n_points", "mode", "roi_share", "n_rois", *COLS, "n_planes"]
+    acc = ["scenario", "n_points", "mode", "roi_share", "n_rois", "recall", "recall_in_view",
+           *COLS[1:], "n_planes"]  # fmt: skip
     tim = ["scenario", "n_points", "mode", "roi_wall_s", "roi_cpu_s", "segment_wall_s",
            "segment_cpu_s", "seg_speedup_cpu", "seg_speedup_wall", "n_working",
            "voxel_m"]  # fmt: skip
@@ -446,7 +479,10 @@ def main(argv=None) -> int:
         "thinned the active points to. iou_common / iou_common_unguided / n_common: mean IoU "
         "of this mode and of the unguided run over the set facets (>= 200 points) that both "
         "match, and their number "
-        "(mean_iou is over each mode's own matches). Guided planes grow beyond the ROIs "
+        "(mean_iou is over each mode's own matches). recall_in_view: recall over the set "
+        "facets (>= 200 points) with at least half their points inside the frame of a true "
+        "camera (set_facets_in_view of all), the part of the slope photographs can guide. "
+        "Guided planes grow beyond the ROIs "
         "(segment.roi_grow) except in the 'not grown' mode.",
         "",
         "## Image path per site (sfm + register, labels)",
