@@ -148,6 +148,14 @@ class Site:
         self.ts = pd.read_parquet(d / "truth" / "sets.parquet")
         self.load_s = time.perf_counter() - t0
         self._tree = None
+        # the set facets scored (>= 200 points of the outlier-free cloud, in a set)
+        n_fac = np.bincount(self.fid[self.fid >= 0])
+        tf = self.tf.set_index("facet_id")
+        self.set_facets = {
+            int(f)
+            for f in np.flatnonzero(n_fac >= 200)
+            if f in tf.index and tf.loc[f, "set_id"] >= 0
+        }
 
     @property
     def local(self) -> np.ndarray:
@@ -179,14 +187,10 @@ class Site:
         m = evaluate_segmentation(self.fid, res.plane_id, self.tf, res.planes, self.ts, res.sets)
         out = {k: m.get(k, np.nan) for k in COLS}
         mt = match_planes(self.fid, res.plane_id)
-        tf = self.tf.set_index("facet_id")
-        big = {
-            int(f)
-            for f, n in mt.facet_sizes.items()
-            if n >= 200 and f in tf.index and tf.loc[f, "set_id"] >= 0
-        }
         out["_matches"] = {
-            int(f): float(i) for f, i in zip(mt.facet_id, mt.iou, strict=True) if int(f) in big
+            int(f): float(i)
+            for f, i in zip(mt.facet_id, mt.iou, strict=True)
+            if int(f) in self.set_facets
         }
         out.update(
             segment_wall_s=wall,
@@ -347,7 +351,7 @@ def facets_in_view(fid: np.ndarray, xyz: np.ndarray, cams, *, min_share: float =
     ok = fid >= 0
     n_all = np.bincount(fid[ok])
     n_seen = np.bincount(fid[ok & seen], minlength=len(n_all))
-    return np.flatnonzero((n_all > 0) & (n_seen >= min_share * np.maximum(n_all, 1)))
+    return np.flatnonzero((n_all > 0) & (n_seen >= min_share * n_all))
 
 
 def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
@@ -361,15 +365,10 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
     reg = {**base, **img["stats"]}
     print(reg, file=sys.stderr, flush=True)
     cams, det = img["cams"], img["det"]
-    # set facets (>= 200 points) in the photographs' field of view (true cameras)
-    tf = site.tf.set_index("facet_id")
+    # scored set facets in the photographs' field of view (true cameras)
     in_view = set(facets_in_view(site.fid, site.xyz, img["truth_cams"]).tolist())
-    n_fac = np.bincount(site.fid[site.fid >= 0])
-    set_big = {
-        int(f) for f in np.flatnonzero(n_fac >= 200) if f in tf.index and tf.loc[f, "set_id"] >= 0
-    }
-    view_big = set_big & in_view
-    reg["set_facets_in_view"] = f"{len(view_big)}/{len(set_big)}"
+    view_big = site.set_facets & in_view
+    reg["set_facets_in_view"] = f"{len(view_big)}/{len(site.set_facets)}"
     for mode in a.modes:
         row = {**base, "mode": MODE_NAMES[mode]}
         prof = a.profile and mode in ("unguided", "labels")
