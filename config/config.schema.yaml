@@ -508,6 +508,12 @@ properties:
         type: boolean
         default: true
         description: split each plane's final points into connected exposures (one plane = one exposure)
+      split_normal_max_deg:
+        type: number
+        minimum: 0
+        maximum: 90
+        default: 30.0
+        description: in the split into exposures, points whose normal is farther than this (deg) from their plane's link only to agreeing ones, so foreign points cannot chain coplanar exposures (0 = off)
       roi_grow:
         type: boolean
         default: true

@@ -158,6 +158,8 @@ segment:
                                  #   this far apart are merged too (0: off)
   split_at_crossings: true       # split planes into the exposures a crossing surface separates
   split_disconnected: true       # last, split each plane's points into connected exposures
+  split_normal_max_deg: 30.0     # in that split, points farther off their plane's normal link
+                                 #   only to agreeing ones (no chains across gaps); 0 = off
   roi_grow: true                 # guided: grow planes found in the ROIs into the points outside
                                  #   them (a box or a photograph's view cuts exposures)
   merge_distance_m: null         # coplanarity tolerance (m); null: max(3 sigma, 2 s)

@@ -92,3 +92,53 @@ def test_sparse_piece_across_a_gap_is_measured_at_the_dense_spacing():
     )
     assert parent.tolist() == [0]
     assert np.all(out[:n_dense] == 0) and np.all(out[n_dense:] == 1)
+
+
+def _bridged(seed):
+    """Two coplanar squares 30 cm apart (2500 and 900 points) and a 10 cm wide strip of
+    points in their plane spanning the gap (as a crossing facet's edge strip in the band);
+    one label. Returns xyz, label, strip mask, number of points of the first square."""
+    rng = np.random.default_rng(seed)
+    a = _square(0.0, 1.0, 0.02, rng)
+    b = _square(1.3, 0.6, 0.02, rng)
+    g = np.arange(1.01, 1.3, 0.02)
+    u, v = np.meshgrid(g, np.arange(0.2, 0.3, 0.02), indexing="ij")
+    strip = np.c_[u.ravel(), v.ravel(), np.zeros(u.size)]
+    xyz = np.r_[a, b, strip]
+    is_strip = np.r_[np.zeros(len(a) + len(b), bool), np.ones(len(strip), bool)]
+    return xyz, np.zeros(len(xyz), np.int64), is_strip, len(a)
+
+
+def test_foreign_points_no_longer_chain_coplanar_exposures():
+    xyz, lab, is_strip, n_a = _bridged(5)
+    kw = dict(radius_m=0.05, cell_m=0.02, min_size=200)
+    # every point agreeing (or no test): the strip links the squares into one exposure
+    out, parent = split_disconnected(xyz, lab, 1, **kw)
+    assert len(parent) == 0
+    out, parent = split_disconnected(xyz, lab, 1, connector=np.ones(len(xyz), bool), **kw)
+    assert len(parent) == 0
+    # the strip's normals disagree with the plane: 15 strip columns cannot chain the gap
+    out, parent = split_disconnected(xyz, lab, 1, connector=~is_strip, **kw)
+    assert parent.tolist() == [0]
+    assert np.all(out[:n_a] == 0)
+    assert np.all(out[~is_strip][n_a:] == 1)
+
+
+def test_a_narrow_row_of_disagreeing_points_does_not_cut_an_exposure():
+    # three grid columns (x = 0.50, 0.52, 0.54) of disagreeing normals across a 1 m
+    # square: the agreeing columns on either side (0.48, 0.56) are 8 cm apart, beyond the
+    # 5 cm radius, but both link to the middle column (4 cm), so the square stays whole
+    rng = np.random.default_rng(6)
+    xyz = _square(0.0, 1.0, 0.02, rng)
+    row = (xyz[:, 0] > 0.49) & (xyz[:, 0] < 0.55)
+    lab = np.zeros(len(xyz), np.int64)
+    kw = dict(radius_m=0.05, cell_m=0.02, min_size=200)
+    out, parent = split_disconnected(xyz, lab, 1, connector=~row, **kw)
+    assert len(parent) == 0 and np.all(out == 0)
+    # a band of ten columns (20 cm) does separate the halves
+    band = (xyz[:, 0] > 0.41) & (xyz[:, 0] < 0.61)
+    out, parent = split_disconnected(xyz, lab, 1, connector=~band, **kw)
+    assert parent.tolist() == [0]
+    assert len(np.unique(out[~band & (xyz[:, 0] < 0.4)])) == 1
+    assert len(np.unique(out[~band & (xyz[:, 0] > 0.62)])) == 1
+    assert out[~band & (xyz[:, 0] < 0.4)][0] != out[~band & (xyz[:, 0] > 0.62)][0]

@@ -250,6 +250,13 @@ class SegmentConfig:
         ``min_plane_points`` points but the largest its own plane
         (:func:`jointmap.segment.planes.split_disconnected`): a band of broken rock or a
         carried-back point can link coplanar exposures that do not touch.
+    split_normal_max_deg : float
+        In that split, points whose local normal is farther than this from their plane's
+        do not link to one another (``connector`` of
+        :func:`jointmap.segment.planes.split_disconnected`): the edge strip of a crossing
+        facet or broken rock inside the plane's band no longer chains two coplanar
+        exposures into one plane, while a single row of them inside an exposure does not
+        cut it. 0 disables.
     normal_shift_share : float
         Points that are not locally planar (mostly those within a neighbourhood radius of an
         edge) take the normal and curvature of the least curved neighbourhood, among those
@@ -355,6 +362,7 @@ class SegmentConfig:
     curved_merge_max_deg: float = 20.0
     split_at_crossings: bool = True
     split_disconnected: bool = True
+    split_normal_max_deg: float = 30.0
     roi_grow: bool = True
     normal_shift_share: float = 0.5
     merge_distance_m: float | None = None
@@ -425,6 +433,11 @@ class SegmentConfig:
             raise ValueError(
                 "SegmentConfig.plane_max_relief_ratio must be >= 0, got "
                 f"{self.plane_max_relief_ratio}"
+            )
+        if not 0 <= self.split_normal_max_deg <= 90:
+            raise ValueError(
+                "SegmentConfig.split_normal_max_deg must be in [0, 90], got "
+                f"{self.split_normal_max_deg}"
             )
         if not self.curved_merge_max_deg >= 0:
             raise ValueError(
@@ -1453,6 +1466,7 @@ def segment_cloud(
             cell_m=s_w,
             min_size=cfg.min_plane_points,
             scale=p_sparsity,
+            connector=_normal_agrees(normals_out[act], lab, pn, cfg.split_normal_max_deg),
         )
         flags["n_split_disconnected"] = len(parent)
         if len(parent):
@@ -1559,6 +1573,15 @@ def segment_cloud(
     )
     flags["rqd_total_pct"] = float(sets["rqd_pct"].iloc[0]) if len(sets) else float("nan")
     return finish(planes, sets)
+
+
+def _normal_agrees(normals, lab, pn, max_deg):
+    """Points whose (unsigned) normal lies within ``max_deg`` of their plane's normal
+    ``pn[lab]``; None (no test) where ``max_deg`` is 0. NaN normals do not agree."""
+    if not max_deg > 0:
+        return None
+    dot = np.einsum("ij,ij->i", np.asarray(normals, np.float64), pn[np.maximum(lab, 0)])
+    return (lab >= 0) & (np.abs(np.nan_to_num(dot)) >= np.cos(np.radians(max_deg)))
 
 
 def _with_parents(parent, *per_plane):

@@ -547,6 +547,7 @@ def split_disconnected(
     min_size: int,
     scale: np.ndarray | None = None,
     k: int = 12,
+    connector: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Split each plane into its spatially connected exposures (DESIGN: one ``plane_id``
     is one connected exposure).
@@ -562,6 +563,12 @@ def split_disconnected(
     other than the largest that hold at least ``min_size`` points become new planes
     (numbered from ``n_planes``); smaller parts keep their label
     (:func:`drop_stray_parts` handles stray ones).
+
+    ``connector`` (N,) bool, optional, marks the points whose local normal agrees with
+    their plane's. A cell with none (the edge strip of a crossing facet inside the band,
+    broken rock) links only to cells that have one: a row of such cells within an
+    exposure still joins its two sides, while a chain of two or more no longer carries
+    the plane across a gap to a coplanar exposure.
 
     Returns
     -------
@@ -598,6 +605,9 @@ def split_disconnected(
     ok = np.isfinite(d) & (j < len(rep))
     i, j, d = i[ok], j[ok], d[ok]
     ok = (rep_lab[i] == rep_lab[j]) & (d <= radius_m * np.minimum(sc[i], sc[j]))
+    if connector is not None:
+        cc = np.bincount(inv, weights=np.asarray(connector, bool)[on], minlength=len(rep)) > 0
+        ok &= cc[i] | cc[j]
     g = coo_matrix((np.ones(int(ok.sum()), np.int8), (i[ok], j[ok])), shape=(len(rep),) * 2)
     n_comp, comp = connected_components(g, directed=False)
     comp_pts = np.bincount(comp[inv], minlength=n_comp)
