@@ -142,3 +142,32 @@ def test_a_narrow_row_of_disagreeing_points_does_not_cut_an_exposure():
     assert len(np.unique(out[~band & (xyz[:, 0] < 0.4)])) == 1
     assert len(np.unique(out[~band & (xyz[:, 0] > 0.62)])) == 1
     assert out[~band & (xyz[:, 0] < 0.4)][0] != out[~band & (xyz[:, 0] > 0.62)][0]
+
+
+def test_normal_agreement_mask_and_config_bounds():
+    import pytest
+
+    from jointmap.segment.pipeline import SegmentConfig, _normal_agrees
+
+    # plane 0 horizontal; normals: up, down (unsigned: agrees), 40 deg off, 20 deg off,
+    # horizontal, NaN, and one unlabelled point
+    t40, t20 = np.radians(40.0), np.radians(20.0)
+    nrm = np.array(
+        [
+            [0, 0, 1],
+            [0, 0, -1],
+            [np.sin(t40), 0, np.cos(t40)],
+            [np.sin(t20), 0, np.cos(t20)],
+            [1, 0, 0],
+            [np.nan, np.nan, np.nan],
+            [0, 0, 1],
+        ]
+    )
+    lab = np.array([0, 0, 0, 0, 0, 0, -1])
+    pn = np.array([[0.0, 0.0, 1.0]])
+    got = _normal_agrees(nrm, lab, pn, 30.0)
+    assert got.tolist() == [True, True, False, True, False, False, False]
+    assert _normal_agrees(nrm, lab, pn, 0.0) is None
+    for bad in (-1.0, 91.0, float("nan")):
+        with pytest.raises(ValueError, match="split_normal_max_deg"):
+            SegmentConfig(split_normal_max_deg=bad)
