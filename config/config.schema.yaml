@@ -658,6 +658,12 @@ properties:
         maximum: 1
         default: 0.005
         description: largest profile step for JRC (m)
+      roughness_min_snr:
+        type: number
+        minimum: 0
+        maximum: 1000
+        default: 1.5
+        description: Z2 signal / noise-correction ratio below which JRC is not measured
       roughness_hurst:
         type: number
         exclusiveMinimum: 0

@@ -175,6 +175,8 @@ segment:
   roughness_step_spacings: 2.0   # Z2 profile sampling step / s (JRC depends on it)
   roughness_window_m: 0.1        # roughness profile window (Barton's 100 mm)
   roughness_max_step_m: 0.005    # coarser profile steps than this: JRC not measured (NaN)
+  roughness_min_snr: 1.5         # Z2/JRC NaN where profile differences are < this x the noise
+                                 #   correction (the step resolves noise, not roughness; 0: off)
   roughness_hurst: 0.7           # self-affine exponent scaling Z2 to the 1.27 mm JRC interval
   area_cell_spacings: 2.5        # raster cell for exposed area / s
   aperture_max_m: 0.03           # opposing walls farther apart than this are not a joint pair

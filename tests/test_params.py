@@ -58,6 +58,25 @@ def test_plane_z2_noise_corrected(noise_m):
     assert abs(jrc_from_z2(z2)[0] - jrc_from_z2(ana)[0]) < 1.0
 
 
+def test_plane_z2_noise_dominated_is_not_measured():
+    """Roughness far below the scanner noise at the profile step: NaN, not a number made of
+    noise (the old clipped estimate), unless the test is switched off."""
+    rng = np.random.default_rng(1)
+    uv = rng.uniform(0, 1, (80000, 2))
+    # 0.05 mm sine under 2 mm noise: the noise correction is ~all of the differences
+    w = 5e-5 * np.sin(2 * np.pi * uv[:, 0] / 0.05) + rng.normal(0, 0.002, len(uv))
+    assert np.isnan(plane_z2(uv, w, dx_m=0.008))
+    assert np.isfinite(plane_z2(uv, w, dx_m=0.008, min_snr=0.0))
+    # the same noise over a 2 mm sine is measured (see test_plane_z2_noise_corrected)
+    w2 = 0.002 * np.sin(2 * np.pi * uv[:, 0] / 0.05) + rng.normal(0, 0.002, len(uv))
+    assert np.isfinite(plane_z2(uv, w2, dx_m=0.008))
+
+
+def test_roughness_min_snr_bounds():
+    with pytest.raises(ValueError, match="roughness_min_snr"):
+        SegmentConfig(roughness_min_snr=-1.0)
+
+
 def test_local_rms_removes_waviness():
     rng = np.random.default_rng(0)
     uv = rng.uniform(0, 2, (40000, 2))

@@ -81,6 +81,7 @@ def plane_z2(
     window_m: float = 0.1,
     strip_m: float | None = None,
     min_per_bin: int = 1,
+    min_snr: float = 1.5,
 ) -> float:
     """Z2 of a plane's surface from down-dip profiles, noise corrected.
 
@@ -100,11 +101,17 @@ def plane_z2(
         Width of each profile strip across strike; default ``dx_m``.
     min_per_bin : int
         Bins with fewer points are gaps.
+    min_snr : float
+        Roughness must be resolved above the noise: where the squared height differences,
+        pooled over all windows, are less than ``min_snr`` x the noise correction
+        subtracted from them, the profile step sees mostly scanner noise (or too few points
+        per bin) and the result is NaN, not a noise-dominated Z2 (0 disables the test).
 
     Returns
     -------
     float
-        Median over windows of the noise-corrected Z2; NaN if no window has >= 5 samples.
+        Median over windows of the noise-corrected Z2; NaN if no window has >= 5 samples
+        or the signal fails the ``min_snr`` test.
 
     Notes
     -----
@@ -171,6 +178,11 @@ def plane_z2(
     cntd = dok.sum(1)
     keep = cntd >= 3
     if not keep.any():
+        return float("nan")
+    raw = np.where(dok, dz**2, 0.0).sum(1)[keep].sum()
+    noise = np.where(dok, dv, 0.0).sum(1)[keep].sum()
+    if not raw > min_snr * noise:
+        logger.debug("plane_z2: signal %.3g below %.1f x noise %.3g: NaN", raw, min_snr, noise)
         return float("nan")
     z2sq = np.clip(num[keep] / cntd[keep], 0.0, None) / dx_m**2
     return float(np.sqrt(np.median(z2sq)))

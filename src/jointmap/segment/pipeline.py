@@ -306,6 +306,10 @@ class SegmentConfig:
         JRC is reported only where the profile step is at most this (metres); coarser
         sampling cannot see the asperities that set JRC (Tse & Cruden calibrated Z2 at
         1.27 mm), so ``jrc`` is NaN there (``z2`` at the cloud's own step is kept).
+    roughness_min_snr : float
+        Z2 (and JRC) are NaN for a plane whose pooled squared profile differences are under
+        this multiple of the noise correction (:func:`jointmap.params.roughness.plane_z2`):
+        the step resolves noise, not roughness. 0 disables the test.
     roughness_hurst : float
         Hurst exponent H of the self-affine scale correction of Z2 from the profile step
         dx to 1.27 mm: Z2(1.27 mm) = Z2(dx) (dx / 1.27 mm)^(1 - H) (rock joints: H ~ 0.7).
@@ -375,6 +379,7 @@ class SegmentConfig:
     roughness_step_spacings: float = 2.0
     roughness_window_m: float = 0.1
     roughness_max_step_m: float = 0.005
+    roughness_min_snr: float = 1.5
     roughness_hurst: float = 0.7
     area_cell_spacings: float = 2.5
     aperture_max_m: float = 0.03
@@ -438,6 +443,10 @@ class SegmentConfig:
             raise ValueError(
                 "SegmentConfig.split_normal_max_deg must be in [0, 90], got "
                 f"{self.split_normal_max_deg}"
+            )
+        if not self.roughness_min_snr >= 0:
+            raise ValueError(
+                f"SegmentConfig.roughness_min_snr must be >= 0, got {self.roughness_min_snr}"
             )
         if not self.curved_merge_max_deg >= 0:
             raise ValueError(
@@ -1643,7 +1652,11 @@ def _plane_table(
             uv, wres, window_m=cfg.roughness_window_m
         )
         cols["z2"][i] = plane_z2(
-            uv, wres, dx_m=cfg.roughness_step_spacings * sp, window_m=cfg.roughness_window_m
+            uv,
+            wres,
+            dx_m=cfg.roughness_step_spacings * sp,
+            window_m=cfg.roughness_window_m,
+            min_snr=cfg.roughness_min_snr,
         )
         r = r[r >= 0]
         if len(r):
