@@ -174,17 +174,17 @@ def plane_z2(
     dz = np.diff(r, axis=1)
     dv = v[:, 1:] + v[:, :-1]
     dok = np.isfinite(dz)
-    num = np.where(dok, dz**2 - dv, 0.0).sum(1)
+    sig = np.where(dok, dz**2, 0.0).sum(1)  # squared differences per window
+    cor = np.where(dok, dv, 0.0).sum(1)  # their noise correction
     cntd = dok.sum(1)
     keep = cntd >= 3
     if not keep.any():
         return float("nan")
-    raw = np.where(dok, dz**2, 0.0).sum(1)[keep].sum()
-    noise = np.where(dok, dv, 0.0).sum(1)[keep].sum()
+    raw, noise = sig[keep].sum(), cor[keep].sum()
     if not raw > min_snr * noise:
         logger.debug("plane_z2: signal %.3g below %.1f x noise %.3g: NaN", raw, min_snr, noise)
         return float("nan")
-    z2sq = np.clip(num[keep] / cntd[keep], 0.0, None) / dx_m**2
+    z2sq = np.clip((sig - cor)[keep] / cntd[keep], 0.0, None) / dx_m**2
     return float(np.sqrt(np.median(z2sq)))
 
 
