@@ -169,7 +169,9 @@ def run_one(spec: dict) -> dict:
         xyz = xyz + rng.normal(0.0, spec["noise_mm"] * 1e-3, xyz.shape)
     keep = ~flag_outliers(xyz)
     t0 = time.perf_counter()
-    res = segment_with(spec["method"], xyz[keep], seed=spec.get("seed", 0))
+    # rng_offset: the same site segmented with another RANSAC seed (--rng-offsets)
+    seg_seed = spec.get("seed", 0) + spec.get("rng_offset", 0)
+    res = segment_with(spec["method"], xyz[keep], seed=seg_seed)
     wall = time.perf_counter() - t0
     pid = np.full(len(xyz), -1, np.int64)
     pid[keep] = res.plane_id
@@ -297,6 +299,69 @@ def mean_rows(rows, by_method=True):
     return out
 
 
+MISS_NOTE = (
+    "Unmatched set facets of >= 200 points, by what the segmentation did with their points "
+    "(`jointmap.evaluate.metrics.missed_facet_reasons`): unlabelled (at least half in no "
+    "plane), split (the facet dominates the plane that holds most of it, but IoU < 0.5), "
+    "merged with another exposure of its own joint, with another joint's facet, or into a "
+    "plane of points of no facet (broken rock, rubble, vegetation)."
+)
+
+RNG_NOTE = (
+    "Mean over the sites of each run, ours, with the segmentation's RANSAC seed moved by the "
+    "offset (same sites, same code): the spread is what a change must beat to be a result."
+)
+
+SPREAD_COLS = (
+    ("recall", "recall", "{:.3f}"),
+    ("precision", "precision", "{:.3f}"),
+    ("mean_iou", "mean IoU", "{:.3f}"),
+    ("dip_rmse_deg", "dip RMSE °", "{:.2f}"),
+    ("dip_direction_rmse_deg", "dip dir. RMSE °", "{:.2f}"),
+    ("spacing_rel_error", "spacing err.", "{:.1%}"),
+    ("trace_length_rel_error", "trace err.", "{:.1%}"),
+)
+
+
+def miss_table(rows) -> str:
+    """Per site (and summed): unmatched set facets by reason, from ``missed_by_reason``."""
+    from jointmap.evaluate.metrics import MISS_REASONS
+
+    head = ["site", "counted", "missed", *[r.replace("_", " ") for r in MISS_REASONS]]
+    out = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
+    tot = np.zeros(len(MISS_REASONS) + 2, int)
+    for site, _, m in rows:
+        why = m.get("missed_by_reason")
+        if "error" in m or not why:
+            out.append(f"| {site} | n/m |" + " |" * (len(head) - 2))
+            continue
+        v = [int(m.get("n_truth_facets_counted", 0)), int(sum(why.values()))]
+        v += [int(why.get(r, 0)) for r in MISS_REASONS]
+        tot += np.array(v)
+        out.append(f"| {site} | " + " | ".join(str(x) for x in v) + " |")
+    out.append("| all | " + " | ".join(str(x) for x in tot) + " |")
+    return "\n".join(out)
+
+
+def rng_table(by_offset: dict[int, list]) -> str:
+    """One mean row per RANSAC-seed offset (ours), then the spread (max - min) and std."""
+    head = ["seed offset", *[c[1] for c in SPREAD_COLS]]
+    out = ["| " + " | ".join(head) + " |", "|---:|" + "---:|" * len(SPREAD_COLS)]
+    vals = []
+    for off, rows in sorted(by_offset.items()):
+        ours = [r for r in rows if r[1] == "jointmap"]
+        avg = next((m for _, meth, m in mean_rows(ours) if meth == "jointmap"), {})
+        v = [float(avg.get(k, np.nan)) for k, _, _ in SPREAD_COLS]
+        vals.append(v)
+        cells = [_f(x, fmt) for x, (_, _, fmt) in zip(v, SPREAD_COLS, strict=True)]
+        out.append(f"| +{off} | " + " | ".join(cells) + " |")
+    arr = np.array(vals, float)
+    for name, stat in (("max - min", np.ptp(arr, axis=0)), ("std", np.std(arr, axis=0, ddof=1))):
+        cells = [_f(x, fmt) for x, (_, _, fmt) in zip(stat, SPREAD_COLS, strict=True)]
+        out.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 def head_to_head(rows, peer: str) -> str:
     """Ours against ``peer`` on the facets both match (per site, then pooled): the
     orientation, trace and IoU columns of the main table are over each method's own
@@ -419,6 +484,14 @@ def main(argv=None) -> int:
         help="use a cached site of another generator version when the current one is missing",
     )
     ap.add_argument("--no-cache", action="store_true", help="rerun cached (site, method) runs")
+    ap.add_argument(
+        "--rng-offsets",
+        nargs="+",
+        type=int,
+        default=[0],
+        help="segment every site once per offset added to its RANSAC seed (ours only); the "
+        "first offset fills the main tables, all of them the run-to-run spread table",
+    )
     ap.add_argument("--_worker", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a._worker:
@@ -457,6 +530,7 @@ def main(argv=None) -> int:
         "",
     ]
     rows = []
+    rng_rows: dict[int, list] = {}
     for sc in scen:
         for seed0 in seeds:
             d, seed = None, seed0
@@ -471,8 +545,16 @@ def main(argv=None) -> int:
                 continue
             for method in ["jointmap", *baselines]:
                 print(f"run {method} on {d.name}", file=sys.stderr, flush=True)
-                m = run_sub({"site": str(d), "method": method, "seed": seed})
-                rows.append((f"{sc} s{seed} [{d.name.rsplit('_', 1)[-1]}]", method, m))
+                offsets = a.rng_offsets if method == "jointmap" else a.rng_offsets[:1]
+                for k, off in enumerate(offsets):
+                    spec = {"site": str(d), "method": method, "seed": seed}
+                    if off:
+                        spec["rng_offset"] = off
+                    m = run_sub(spec)
+                    label = f"{sc} s{seed} [{d.name.rsplit('_', 1)[-1]}]"
+                    if k == 0:
+                        rows.append((label, method, m))
+                    rng_rows.setdefault(off, []).append((label, method, m))
                 if "error" not in m:
                     print(
                         f"  recall {m['recall']:.3f} precision {m['precision']:.3f} "
@@ -486,6 +568,10 @@ def main(argv=None) -> int:
     md += ["## Mean over sites, ours and baselines", "", acc_table(means), ""]
     avg = next((m for _, meth, m in means if meth == "jointmap"), {})
     md += ["## Targets (issue 'Point-cloud core')", "", target_table(avg), ""]
+    md += ["## Missed set facets by reason (ours)", "", MISS_NOTE, "", miss_table(ours), ""]
+    if len(a.rng_offsets) > 1:
+        md += ["## Run-to-run spread (RANSAC seed)", "", RNG_NOTE, ""]
+        md += [rng_table({off: r for off, r in rng_rows.items()}), ""]
     if baselines:
         md += ["## Baselines per site", "", acc_table([r for r in rows if r[1] != "jointmap"])]
         md += [""]

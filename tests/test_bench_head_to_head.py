@@ -36,3 +36,38 @@ def test_head_to_head_pools_the_common_facets_only(bench):
     assert "| 0.850 | 1.58 | 0.00 | 15.0% |" in lines["jointmap"]
     assert "| 0.650 | 2.24 | 1.00 | 20.0% |" in lines["cloudcompare"]
     assert bench.head_to_head(rows[2:4], "cloudcompare").startswith("No facet")
+
+
+def _acc(recall, spacing):
+    keys = ("precision", "mean_iou", "dip_rmse_deg", "dip_direction_rmse_deg")
+    m = {k: 0.5 for k in keys}
+    m.update(recall=recall, spacing_rel_error=spacing, trace_length_rel_error=0.1)
+    return m
+
+
+def test_rng_table_means_per_offset_and_spread(bench):
+    by_offset = {
+        0: [("a", "jointmap", _acc(0.8, 0.10)), ("b", "jointmap", _acc(1.0, 0.20))],
+        100: [("a", "jointmap", _acc(0.9, 0.10)), ("b", "jointmap", _acc(0.9, 0.10))],
+    }
+    rows = {
+        r.split("|")[1].strip(): r.split("|")[2:-1]
+        for r in bench.rng_table(by_offset).split("\n")[2:]
+    }
+    assert rows["+0"][0].strip() == "0.900" and rows["+0"][5].strip() == "15.0%"
+    assert rows["+100"][0].strip() == "0.900" and rows["+100"][5].strip() == "10.0%"
+    assert rows["max - min"][0].strip() == "0.000" and rows["max - min"][5].strip() == "5.0%"
+    assert rows["std"][5].strip() == "3.5%"  # sample std of 15 % and 10 %
+
+
+def test_miss_table_sums_the_reasons(bench):
+    why = {"unlabelled": 2, "split": 0, "merged_same_joint": 1}
+    rows = [
+        ("a", "jointmap", {"n_truth_facets_counted": 10, "missed_by_reason": why}),
+        ("b", "jointmap", {"error": "failed"}),
+        ("c", "jointmap", {"n_truth_facets_counted": 5, "missed_by_reason": {"split": 1}}),
+    ]
+    lines = bench.miss_table(rows).split("\n")
+    assert lines[2].startswith("| a | 10 | 3 | 2 | 0 | 1 |")
+    assert "n/m" in lines[3]
+    assert lines[-1] == "| all | 15 | 4 | 2 | 1 | 1 | 0 | 0 |"

@@ -8,7 +8,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from jointmap.evaluate import angle_diff_deg, evaluate_segmentation, match_planes
+from jointmap.evaluate import (
+    angle_diff_deg,
+    evaluate_segmentation,
+    match_planes,
+    missed_facet_reasons,
+)
 
 
 def test_match_planes_greedy_iou():
@@ -250,3 +255,59 @@ def test_exposed_sets_and_seen_joint_spacing_hand_values():
     )
     assert "n_truth_sets_exposed" not in m2
     assert m2["sets"][0]["spacing_true_m"] == pytest.approx(1.7)
+
+
+def test_missed_facet_reasons_hand_example():
+    # facet 0: 8 of 10 points in no plane; 1: halves in planes 10 and 11; 2: all in plane
+    # 12, which facet 3 (same joint 7) dominates; 4: in plane 13, dominated by facet 5 of
+    # joint 9; 6: in plane 14, dominated by 12 points of no facet (broken rock)
+    f = np.r_[[0] * 10, [1] * 10, [2] * 6, [3] * 10, [4] * 4, [5] * 10, [6] * 5, [-1] * 12]
+    p = np.r_[[-1] * 8, [20] * 2, [10] * 5, [11] * 5, [12] * 16, [13] * 14, [14] * 17]
+    joint = {0: 0, 1: 1, 2: 7, 3: 7, 4: 8, 5: 9, 6: 10}
+    r = missed_facet_reasons(f, p, [0, 1, 2, 4, 6], joint)
+    assert r == {
+        "unlabelled": [0],
+        "split": [1],
+        "merged_same_joint": [2],
+        "merged_other_joint": [4],
+        "merged_rock": [6],
+    }
+    # without joint ids, a merge into another facet's plane cannot be told apart
+    r = missed_facet_reasons(f, p, [2], None)
+    assert r["merged_other_joint"] == [2] and not r["merged_same_joint"]
+    assert all(not v for v in missed_facet_reasons(f, p, [], joint).values())
+
+
+def test_evaluate_counts_missed_facets_by_reason():
+    truth = np.array([0] * 300 + [1] * 300 + [2] * 300)
+    pred = np.array([3] * 300 + [3] * 300 + [-1] * 300)  # 0 and 1 merged, 2 unlabelled
+    tf = pd.DataFrame(
+        {
+            "facet_id": [0, 1, 2],
+            "joint_id": [5, 5, 6],
+            "dip": [60.0] * 3,
+            "dip_direction": [0.0] * 3,
+            "trace_length_m": [1.0] * 3,
+            "nx": [0.0] * 3,
+            "ny": [0.0] * 3,
+            "nz": [1.0] * 3,
+        }
+    )
+    pp = pd.DataFrame(
+        {
+            "plane_id": [3],
+            "dip": [60.0],
+            "dip_direction": [0.0],
+            "trace_length_m": [2.0],
+            "nx": [0.0],
+            "ny": [0.0],
+            "nz": [1.0],
+        }
+    )
+    m = evaluate_segmentation(truth, pred, tf, pp, min_points=200)
+    # the 600-point plane has IoU 0.5 with each 300-point facet and goes to facet 0 (the
+    # tie breaks to the lower id), so facet 1 (same joint as 0) and facet 2 are missed
+    assert m["recall"] == pytest.approx(1 / 3)
+    assert m["missed_by_reason"]["merged_same_joint"] == 1
+    assert m["missed_by_reason"]["unlabelled"] == 1
+    assert sum(m["missed_by_reason"].values()) == 2

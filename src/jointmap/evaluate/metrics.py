@@ -27,6 +27,8 @@ __all__ = [
     "axial_angle_deg",
     "orientation_errors_deg",
     "evaluate_segmentation",
+    "MISS_REASONS",
+    "missed_facet_reasons",
 ]
 
 
@@ -94,6 +96,74 @@ def match_planes(
     return Matching(
         np.array(mf, dtype=np.int64), np.array(mp, dtype=np.int64), np.array(mi), fs, ps
     )
+
+
+#: Why a truth facet went unmatched (:func:`missed_facet_reasons`).
+MISS_REASONS = ("unlabelled", "split", "merged_same_joint", "merged_other_joint", "merged_rock")
+
+
+def missed_facet_reasons(
+    truth_facet: np.ndarray,
+    pred_plane: np.ndarray,
+    missed: np.ndarray,
+    joint_of: dict[int, int] | None = None,
+) -> dict[str, list[int]]:
+    """Sort unmatched truth facets by what the segmentation did with their points.
+
+    For each facet of ``missed``: ``unlabelled`` when at least half its points lie in no
+    plane; otherwise, with P the plane that holds most of its points and D the truth facet
+    with most points in P (-1: points of no facet): ``split`` when D is the facet itself
+    (it dominates P, but P holds under half of it or too many other points for IoU 0.5),
+    ``merged_same_joint`` when D is another exposure of the facet's joint (``joint_of``:
+    facet id -> joint id; two coplanar exposures joined into one plane),
+    ``merged_other_joint`` when D belongs to another joint (or ``joint_of`` is not given),
+    ``merged_rock`` when D is -1 (the facet went into a plane of broken rock, rubble or
+    vegetation points).
+
+    Returns
+    -------
+    dict
+        Reason -> sorted facet ids, one key per :data:`MISS_REASONS`.
+    """
+    f = np.asarray(truth_facet, dtype=np.int64)
+    p = np.asarray(pred_plane, dtype=np.int64)
+    out: dict[str, list[int]] = {r: [] for r in MISS_REASONS}
+    missed = np.unique(np.asarray(missed, dtype=np.int64))
+    if not len(missed):
+        return out
+    base = int(p.max(initial=-1)) + 2
+    key, cnt = np.unique((f + 1) * base + (p + 1), return_counts=True)
+    pairs = np.column_stack([key // base - 1, key % base - 1])
+    on = pairs[:, 1] >= 0
+    # dominant truth facet of each plane: most points, ties to the lower facet id
+    o = np.lexsort((pairs[on, 0], -cnt[on], pairs[on, 1]))
+    pp, pf = pairs[on][o, 1], pairs[on][o, 0]
+    first = np.r_[np.ones(min(len(pp), 1), bool), pp[1:] != pp[:-1]]
+    dominant = dict(zip(pp[first].tolist(), pf[first].tolist(), strict=True))
+    for fid in missed.tolist():
+        sel = pairs[:, 0] == fid
+        if not sel.any():
+            continue
+        total = int(cnt[sel].sum())
+        mine = pairs[sel]
+        c = cnt[sel]
+        none = int(c[mine[:, 1] < 0].sum())
+        if 2 * none >= total or not (mine[:, 1] >= 0).any():
+            out["unlabelled"].append(fid)
+            continue
+        lab = mine[:, 1] >= 0
+        top = int(mine[lab][np.argmax(c[lab]), 1])
+        d = dominant[top]
+        if d == fid:
+            reason = "split"
+        elif d < 0:
+            reason = "merged_rock"
+        elif joint_of is not None and joint_of.get(d, -1) == joint_of.get(fid, -2):
+            reason = "merged_same_joint"
+        else:
+            reason = "merged_other_joint"
+        out[reason].append(fid)
+    return out
 
 
 def angle_diff_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -262,7 +332,8 @@ def evaluate_segmentation(
         the scan saw (:func:`seen_joint_spacing_m` at ``min_points``, where the truth has
         joint planes and a reference point; else the truth table's ``spacing_mean_m``);
         ``spacing_rel_error_all`` against every instance of the set in the model
-        (``spacing_all_m``).
+        (``spacing_all_m``). ``missed_by_reason``: the unmatched set facets of
+        ``min_points`` points counted by :func:`missed_facet_reasons`.
     """
     m = match_planes(truth_facet, pred_plane, min_iou=min_iou)
     flags: list[str] = []
@@ -301,6 +372,18 @@ def evaluate_segmentation(
         "precision": precision,
         "mean_iou": _mean(m.iou),
     }
+    joint_of = None
+    if {"facet_id", "joint_id"}.issubset(truth_facets.columns):
+        joint_of = dict(
+            zip(
+                truth_facets["facet_id"].astype(int).tolist(),
+                truth_facets["joint_id"].astype(int).tolist(),
+                strict=True,
+            )
+        )
+    unmatched = np.array(sorted(big_f - {int(x) for x in m.facet_id}), dtype=np.int64)
+    why = missed_facet_reasons(truth_facet, pred_plane, unmatched, joint_of)
+    out["missed_by_reason"] = {k: len(v) for k, v in why.items()}
     if tf is not None:
         t, p = tf.reset_index(), pp.reset_index()
         dip_err, dd_err = orientation_errors_deg(
