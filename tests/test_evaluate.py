@@ -311,3 +311,33 @@ def test_evaluate_counts_missed_facets_by_reason():
     assert m["missed_by_reason"]["merged_same_joint"] == 1
     assert m["missed_by_reason"]["unlabelled"] == 1
     assert sum(m["missed_by_reason"].values()) == 2
+
+
+def test_seen_facets_are_counted_in_the_evaluated_cloud():
+    # three facets of set 0 with 300 points each in the truth table; the evaluated copy
+    # of the cloud was thinned and holds only 150 points of facet 2: the set then shows
+    # two facets of >= 200 points, too few (min_set_facets=3) to count as exposed
+    truth = np.array([0] * 300 + [1] * 300 + [2] * 150)
+    pred = np.array([3] * 300 + [4] * 300 + [-1] * 150)
+    tf = pd.DataFrame(
+        {
+            "facet_id": [0, 1, 2],
+            "set_id": [0, 0, 0],
+            "n_points": [300, 300, 300],
+            "dip": [60.0] * 3,
+            "dip_direction": [0.0] * 3,
+            "nx": [0.0] * 3,
+            "ny": [0.0] * 3,
+            "nz": [1.0] * 3,
+            "trace_length_m": [1.0] * 3,
+        }
+    )
+    pp = tf.iloc[:2].drop(columns=["facet_id", "set_id", "n_points"]).assign(plane_id=[3, 4])
+    ts = pd.DataFrame({"set_id": [0], "dip": [60.0], "dip_direction": [0.0]})
+    ps = pd.DataFrame({"set_id": [0], "dip": [60.0], "dip_direction": [0.0]})
+    m = evaluate_segmentation(truth, pred, tf, pp, ts, ps, min_points=200)
+    assert m["recall"] == 1.0  # facet 2 (150 points here) is not counted
+    assert m["n_truth_sets_exposed"] == 0
+    full = np.array([0] * 300 + [1] * 300 + [2] * 300)
+    m = evaluate_segmentation(full, np.r_[pred, [-1] * 150], tf, pp, ts, ps, min_points=200)
+    assert m["n_truth_sets_exposed"] == 1 and m["recall"] == pytest.approx(2 / 3)

@@ -333,10 +333,18 @@ def evaluate_segmentation(
         joint planes and a reference point; else the truth table's ``spacing_mean_m``);
         ``spacing_rel_error_all`` against every instance of the set in the model
         (``spacing_all_m``). ``missed_by_reason``: the unmatched set facets of
-        ``min_points`` points counted by :func:`missed_facet_reasons`.
+        ``min_points`` points counted by :func:`missed_facet_reasons`. A facet's points
+        are counted in ``truth_facet`` (the evaluated cloud), not taken from the table's
+        ``n_points``, everywhere a facet must have ``min_points`` points.
     """
     m = match_planes(truth_facet, pred_plane, min_iou=min_iou)
     flags: list[str] = []
+    if {"facet_id", "n_points"}.issubset(truth_facets.columns):
+        # "seen" (spacing joints, seen-set means, exposed sets) counts the facet's points
+        # in the evaluated cloud, as recall does: a thinned or cropped copy of a site sees
+        # fewer points of each facet than the truth table's full-density ``n_points``
+        sizes = truth_facets["facet_id"].map(m.facet_sizes).fillna(0).astype(np.int64)
+        truth_facets = truth_facets.assign(n_points=sizes.to_numpy())
     big_all = {f for f, n in m.facet_sizes.items() if n >= min_points}
     big_f = big_all
     if "set_id" in truth_facets.columns:
