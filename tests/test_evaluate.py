@@ -278,32 +278,25 @@ def test_missed_facet_reasons_hand_example():
     assert all(not v for v in missed_facet_reasons(f, p, [], joint).values())
 
 
+def _same_orientation(n: int, **cols) -> pd.DataFrame:
+    """A facet or plane table of ``n`` rows, all dipping 60 deg to 000 with 1 m traces
+    (the columns ``evaluate_segmentation`` reads), plus ``cols``."""
+    base = {
+        "dip": [60.0] * n,
+        "dip_direction": [0.0] * n,
+        "trace_length_m": [1.0] * n,
+        "nx": [0.0] * n,
+        "ny": [0.0] * n,
+        "nz": [1.0] * n,
+    }
+    return pd.DataFrame({**base, **cols})
+
+
 def test_evaluate_counts_missed_facets_by_reason():
     truth = np.array([0] * 300 + [1] * 300 + [2] * 300)
     pred = np.array([3] * 300 + [3] * 300 + [-1] * 300)  # 0 and 1 merged, 2 unlabelled
-    tf = pd.DataFrame(
-        {
-            "facet_id": [0, 1, 2],
-            "joint_id": [5, 5, 6],
-            "dip": [60.0] * 3,
-            "dip_direction": [0.0] * 3,
-            "trace_length_m": [1.0] * 3,
-            "nx": [0.0] * 3,
-            "ny": [0.0] * 3,
-            "nz": [1.0] * 3,
-        }
-    )
-    pp = pd.DataFrame(
-        {
-            "plane_id": [3],
-            "dip": [60.0],
-            "dip_direction": [0.0],
-            "trace_length_m": [2.0],
-            "nx": [0.0],
-            "ny": [0.0],
-            "nz": [1.0],
-        }
-    )
+    tf = _same_orientation(3, facet_id=[0, 1, 2], joint_id=[5, 5, 6])
+    pp = _same_orientation(1, plane_id=[3], trace_length_m=[2.0])
     m = evaluate_segmentation(truth, pred, tf, pp, min_points=200)
     # the 600-point plane has IoU 0.5 with each 300-point facet and goes to facet 0 (the
     # tie breaks to the lower id), so facet 1 (same joint as 0) and facet 2 are missed
@@ -319,20 +312,8 @@ def test_seen_facets_are_counted_in_the_evaluated_cloud():
     # two facets of >= 200 points, too few (min_set_facets=3) to count as exposed
     truth = np.array([0] * 300 + [1] * 300 + [2] * 150)
     pred = np.array([3] * 300 + [4] * 300 + [-1] * 150)
-    tf = pd.DataFrame(
-        {
-            "facet_id": [0, 1, 2],
-            "set_id": [0, 0, 0],
-            "n_points": [300, 300, 300],
-            "dip": [60.0] * 3,
-            "dip_direction": [0.0] * 3,
-            "nx": [0.0] * 3,
-            "ny": [0.0] * 3,
-            "nz": [1.0] * 3,
-            "trace_length_m": [1.0] * 3,
-        }
-    )
-    pp = tf.iloc[:2].drop(columns=["facet_id", "set_id", "n_points"]).assign(plane_id=[3, 4])
+    tf = _same_orientation(3, facet_id=[0, 1, 2], set_id=[0, 0, 0], n_points=[300] * 3)
+    pp = _same_orientation(2, plane_id=[3, 4])
     ts = pd.DataFrame({"set_id": [0], "dip": [60.0], "dip_direction": [0.0]})
     ps = pd.DataFrame({"set_id": [0], "dip": [60.0], "dip_direction": [0.0]})
     m = evaluate_segmentation(truth, pred, tf, pp, ts, ps, min_points=200)
