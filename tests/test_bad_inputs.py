@@ -291,8 +291,8 @@ def test_malformed_yolo_label(tmp_path):
 
 
 def test_empty_labels_give_empty_detections(tmp_path, caplog):
-    """Degraded: no boxes -> an empty detections table and a warning (segmentation then
-    has no ROI)."""
+    """Degraded: no boxes -> an empty detections table and a warning (the roi stage then
+    falls back to unguided segmentation: test_register_global.py)."""
     from jointmap.roi.stage import detect_labels_stage
 
     img, lab = _labels_site(tmp_path, "")

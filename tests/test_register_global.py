@@ -206,3 +206,30 @@ def test_sfm_without_overlap_degrades_to_unguided(tmp_path, caplog):
     planes = read_table(tmp_path / "planes.parquet")
     big = planes.sort_values("n_points", ascending=False).head(2)
     assert sorted(np.round(big["dip"].to_numpy())) == pytest.approx([30, 70], abs=2)
+
+
+def test_no_detection_boxes_fall_back_to_unguided(tmp_path, caplog):
+    """A detector that finds nothing in the photographs (or empty label files): the roi
+    stage writes no ROIs, flagged, and the segment stage maps the whole cloud instead of
+    returning no plane."""
+    rng = np.random.default_rng(2)
+    cloud = tmp_path / "cloud.laz"
+    write_cloud(cloud, _two_faces(rng), {"point_id": np.arange(20_000, dtype=np.uint64)})
+    cols = ["image", "x1", "y1", "x2", "y2", "score", "class"]
+    write_table(pd.DataFrame({c: [] for c in cols}), tmp_path / "det.parquet", stage="detect")
+    cams = pd.DataFrame({"image": ["a.jpg"], "registered": [True]})
+    write_table(cams, tmp_path / "cameras_world.parquet", stage="register")
+    with caplog.at_level(logging.WARNING):
+        res = roi_stage(cloud, tmp_path / "det.parquet", tmp_path / "cameras_world.parquet",
+                        None, tmp_path / "rois.parquet", tmp_path / "members.parquet")  # fmt: skip
+    assert res.rois.empty and read_table(tmp_path / "members.parquet").empty
+    prov = read_provenance(tmp_path / "members.parquet")
+    assert prov["fallback"] == "unguided"
+    assert prov["degraded_reason"] == f"{tmp_path / 'det.parquet'}: no detection boxes"
+    assert "DEGRADED" in caplog.text and "det.parquet" in caplog.text
+    seg = segment_stage(cloud, tmp_path / "labels.laz", tmp_path / "planes.parquet",
+                        members_path=tmp_path / "members.parquet")  # fmt: skip
+    assert seg.flags["fallback"] == f"unguided ({prov['degraded_reason']})"
+    planes = read_table(tmp_path / "planes.parquet")
+    big = planes.sort_values("n_points", ascending=False).head(2)
+    assert sorted(np.round(big["dip"].to_numpy())) == pytest.approx([30, 70], abs=2)

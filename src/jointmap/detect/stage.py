@@ -79,7 +79,8 @@ def detect_model_stage(
     det = detect_images(model, files, icfg)
     if det.empty:
         logger.warning(
-            "detect: no boxes above score %.2f: segmentation will have no ROI", icfg.conf_thres
+            "detect: no boxes above score %.2f: the site will be segmented unguided",
+            icfg.conf_thres,
         )
     write_table(
         det,

@@ -40,7 +40,7 @@ def detect_labels_stage(labels_dir, image_dir, out_detections) -> pd.DataFrame:
     t0 = time.perf_counter()
     det = read_yolo_labels(labels_dir, image_dir)
     if det.empty:
-        logger.warning("detect: no boxes in %s: segmentation will have no ROI", labels_dir)
+        logger.warning("detect: no boxes in %s: the site will be segmented unguided", labels_dir)
     write_table(
         det,
         out_detections,
@@ -89,10 +89,15 @@ def roi_stage(
     if reg_metrics.get("degraded"):
         reason = f"{cameras_path}: registration degraded ({reg_metrics.get('degraded_reason')})"
         return _fallback(out_rois, out_members, cfg, [detections_path, cameras_path], reason, t0)
-    cloud = read_cloud(cloud_path)
     det = read_table(detections_path)
+    if det.empty:
+        # no box at all (a detector that saw no discontinuity in these photographs, or empty
+        # label files): guiding by nothing would map nothing, so the whole cloud is segmented
+        reason = f"{detections_path}: no detection boxes"
+        return _fallback(out_rois, out_members, cfg, [detections_path, cameras_path], reason, t0)
+    cloud = read_cloud(cloud_path)
     cams = cameras_from_table(read_table(cameras_path))
-    if len(det) and not cams:
+    if not cams:
         reason = f"{cameras_path}: no registered camera"
         return _fallback(out_rois, out_members, cfg, [detections_path, cameras_path], reason, t0)
     spacing = float(read_table(stats_path)["median_spacing_m"].iloc[0])
@@ -102,7 +107,7 @@ def roi_stage(
     idx = np.flatnonzero(keep)
     pid = np.asarray(cloud.dims.get("point_id", np.arange(len(cloud.xyz))), np.uint64)
     res = rois_from_boxes(cloud.xyz[idx], cams, det, spacing_m=spacing, point_ids=pid[idx], **cfg)
-    if len(det) and res.rois.empty:
+    if res.rois.empty:
         reason = f"{detections_path}: none of the {len(det)} boxes gave an ROI"
         return _fallback(out_rois, out_members, cfg, [detections_path, cameras_path], reason, t0)
     inputs = [cloud_path, detections_path, cameras_path]
