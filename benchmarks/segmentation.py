@@ -243,6 +243,8 @@ ACC_COLS = [
     ("dip_rmse_deg", "dip RMSE °", "{:.2f}"),
     ("dip_direction_rmse_deg", "dip dir. RMSE °", "{:.2f}"),
     ("dip_direction_rmse_axial_deg", "dip dir. RMSE ° (axial)", "{:.2f}"),
+    ("dip_rmse_scanned_deg", "dip RMSE ° (scanned part)", "{:.2f}"),
+    ("dip_direction_rmse_scanned_deg", "dip dir. RMSE ° (scanned part)", "{:.2f}"),
     ("spacing_rel_error", "spacing err.", "{:.1%}"),
     ("spacing_rel_error_all", "spacing err. (all instances)", "{:.1%}"),
     ("set_orientation_error_deg", "set orient. err. °", "{:.2f}"),
@@ -433,6 +435,13 @@ NOTES = """## Reading the numbers
   plane whose fitted upward normal falls on the other side of the horizon than the
   truth's differs by ~180° there although the planes are 1-2° apart. The 'axial' column
   compares such planes as axes; it is the meaningful orientation error.
+* Orientation truth: the facet plane is fitted to the noise-free surface over the facet's
+  whole exposure on the model raster, occluded parts included, at uniform weight. A curved
+  or wavy facet that the scan sees only in part has another best-fit plane where it is
+  seen (granite s6: facets of 15-17 m radius 3-4° apart). '(scanned part)' scores the same
+  matches against the plane of the noise-free surface at the facet's scanned points
+  (`scanned_dip` in `truth/facets.parquet`), which a scan can show; the gap between the
+  two columns is the part of the error that no scan of the site can remove.
 * Sets: 'sets found/true' counts truth sets matched one-to-one within 20° by a predicted
   set; the truth lists every set of the scenario, also one the scan barely shows.
   'exposed sets found/exposed' counts only truth sets with >= 3 facets of >= 200 points

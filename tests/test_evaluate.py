@@ -97,6 +97,29 @@ def test_evaluate_segmentation_hand_values():
     assert m["set_orientation_error_deg"] == pytest.approx(2.0)
 
 
+def test_orientation_against_the_scanned_part_of_the_facets():
+    """With the truth's ``scanned_dip`` columns, the same matches are also scored against
+    the plane of the part of each facet the scan saw (NaN there: left out); without them
+    the figures are not reported."""
+    truth = np.array([0] * 300 + [1] * 300 + [2] * 300)
+    pred = np.array([3] * 300 + [4] * 300 + [6] * 300)
+    tf, pp = _tables()
+    tf = pd.concat([tf, tf.iloc[[1]].assign(facet_id=2)], ignore_index=True)
+    pp = pd.concat([pp, pp.iloc[[1]].assign(plane_id=6)], ignore_index=True)
+    m0 = evaluate_segmentation(truth, pred, tf, pp, min_points=200)
+    assert "dip_rmse_scanned_deg" not in m0
+    # facet 0 seen in part: plane at 63 / 358 (the estimate 61 / 1 is 2 and 3 deg off);
+    # facet 1 as a whole (30 / 120: 0 and 3 deg); facet 2 not scanned enough (NaN)
+    tf = tf.assign(
+        scanned_dip=[63.0, 30.0, math.nan], scanned_dip_direction=[358.0, 120.0, math.nan]
+    )
+    m = evaluate_segmentation(truth, pred, tf, pp, min_points=200)
+    assert m["dip_rmse_scanned_deg"] == pytest.approx(math.sqrt((4 + 0) / 2))
+    assert m["dip_direction_rmse_scanned_deg"] == pytest.approx(math.sqrt((9 + 9) / 2))
+    # the whole-exposure figures are unchanged by the extra columns
+    assert m["dip_rmse_deg"] == m0["dip_rmse_deg"] == pytest.approx(math.sqrt(1 / 3))
+
+
 def test_set_orientation_against_the_seen_facets():
     # set 0: two facets of 300 points dipping 30 deg to 000 and one of 50 points dipping
     # 10 deg; the truth table's mean (over all facets) dips 23 deg, the predicted set 30:

@@ -295,6 +295,55 @@ def _digest(info):
     return h.hexdigest()
 
 
+@pytest.mark.parametrize("name", ["granite_steep", "limestone_blocky"])
+def test_scanned_plane_fits_the_noise_free_scanned_points(site, name):
+    """``scanned_*``: the TLS plane of each facet's scanned points before range noise,
+    rebuilt here independently from the cloud, the stations of site.yaml and each point's
+    signed range error (measured range = true range + noise_m along the station's ray)."""
+    import yaml
+
+    from jointmap.synth.orient import dip_from_normal
+
+    info, las, pts, fac, _ = site(name, SEEDS[0])
+    doc = yaml.safe_load(info.site_yaml.read_text())
+    stations = {s["station"]: np.array([s["x"], s["y"], s["z"]]) for s in doc["scanners"]}
+    xyz = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], axis=1)
+    src = np.asarray(las.point_source_id)
+    pos = np.stack([stations[int(k)] for k in src]) if len(set(src)) > 1 else stations[int(src[0])]
+    ray = xyz - pos
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    true = xyz - pts["noise_m"].to_numpy(float)[:, None] * ray
+    fid = pts["facet_id"].to_numpy()
+    checked = 0
+    for row in fac.itertuples():
+        p = true[fid == row.facet_id]
+        ns = np.array([row.scanned_nx, row.scanned_ny, row.scanned_nz])
+        if len(p) < 3:
+            assert np.isnan(ns).all() and np.isnan(row.scanned_dip), row.facet_id
+            continue
+        if len(p) < 30:  # LAS coordinates are rounded to 0.1 mm
+            continue
+        q = p - p.mean(axis=0)
+        n = np.linalg.svd(q, full_matrices=False)[2][2]
+        # 0.005 deg: LAS rounding; a fit to the noisy points is 0.001-0.2 deg off
+        assert angle_between_axes(n, ns) < 0.005, (row.facet_id, angle_between_axes(n, ns))
+        dip, dd = dip_from_normal(ns)
+        assert row.scanned_dip == pytest.approx(float(dip), abs=1e-9)
+        assert row.scanned_dip_direction == pytest.approx(float(dd), abs=1e-9)
+        checked += 1
+    assert checked >= 5
+    # a facet of hundreds of points seen whole is close to the plane of its whole exposure
+    big = fac[(fac["n_points"] >= 500) & ~np.isfinite(fac["curvature_radius_m"])]
+    if len(big):
+        ang = [
+            angle_between_axes(
+                np.array([r.nx, r.ny, r.nz]), np.array([r.scanned_nx, r.scanned_ny, r.scanned_nz])
+            )
+            for r in big.itertuples()
+        ]
+        assert np.median(ang) < 2.0, ang
+
+
 def test_deterministic_by_seed(site, tmp_path):
     name = "granite_steep"
     info_a = site(name, SEEDS[0])[0]

@@ -319,7 +319,11 @@ def evaluate_segmentation(
     -------
     dict
         recall, precision, mean_iou, dip_rmse_deg, dip_direction_rmse_deg (wrapped),
-        normal_angle_rmse_deg, trace_length_rel_error, jrc_rmse, aperture_rmse_mm,
+        normal_angle_rmse_deg, where the truth facets carry ``scanned_dip`` /
+        ``scanned_dip_direction`` (the plane of the part of the facet the scan saw,
+        :mod:`jointmap.synth.truth`) also dip_rmse_scanned_deg and
+        dip_direction_rmse_scanned_deg against those, trace_length_rel_error, jrc_rmse,
+        aperture_rmse_mm,
         spacing_rel_error (mean over matched sets), set_orientation_error_deg (against the
         truth set table's mean, which the generator takes over all facets of the set, also
         those of a few points; per set and mean), set_orientation_error_seen_deg (against
@@ -403,6 +407,17 @@ def evaluate_segmentation(
         out["dip_rmse_deg"] = _rmse(dip_err)
         out["dip_direction_rmse_deg"] = _rmse(dd_err)
         out["normal_angle_rmse_deg"] = _rmse(axial_angle_deg(_normals(p), _normals(t)))
+        if {"scanned_dip", "scanned_dip_direction"}.issubset(t.columns):
+            # against the plane of the part of each facet the scan saw (generator truth)
+            ok = np.isfinite(t["scanned_dip"].to_numpy(float))
+            dip_s, dd_s = orientation_errors_deg(
+                p["dip"].to_numpy(float)[ok],
+                p["dip_direction"].to_numpy(float)[ok],
+                t["scanned_dip"].to_numpy(float)[ok],
+                t["scanned_dip_direction"].to_numpy(float)[ok],
+            )
+            out["dip_rmse_scanned_deg"] = _rmse(dip_s)
+            out["dip_direction_rmse_scanned_deg"] = _rmse(dd_s)
         out["trace_length_rel_error"] = _mean(
             np.abs(p["trace_length_m"].to_numpy() - t["trace_length_m"].to_numpy())
             / t["trace_length_m"].to_numpy()

@@ -106,7 +106,7 @@ def generate_site(
         {"intensity": sim.intensity, "point_source_id": sim.station},
         crs_wkt=wkt,
     )
-    facets = facet_table(model, sim.facet_id, sim.xyz)
+    facets = facet_table(model, sim.facet_id, sim.xyz, sim.xyz_true)
     # hits on exposures too small to sample on the raster stay unlabelled slivers
     listed = np.isin(sim.facet_id, facets["facet_id"].to_numpy())
     sim.facet_id[~listed & (sim.facet_id >= 0)] = -1

@@ -20,6 +20,13 @@ Definitions (all from the noise-free model, except where the scan is named):
 * facet plane: total-least-squares plane of the noise-free surface (waviness, curvature and
   roughness included) sampled on the model raster over the facet's whole exposure
   (occluded parts included); normal upward, plane ``n . x + d = 0`` in world coordinates;
+* scanned plane (``scanned_nx, scanned_ny, scanned_nz``, ``scanned_dip``,
+  ``scanned_dip_direction``): the total-least-squares plane of the noise-free surface at
+  the facet's *scanned* points (the cloud's points before range noise, outliers excluded),
+  NaN under 3 points. On a planar facet it is the facet plane; on a curved or wavy one it
+  is the part of the surface the scan saw, sampled as densely as the scan sampled it,
+  while the facet plane also spans what the scan did not see (occluded parts) at uniform
+  weight. The benchmarks score orientation against both;
 * trace length (``trace_length_m``): the maximum extension of the facet's *scanned* points
   (the cloud, as the estimator sees it, outliers excluded) projected on the facet plane
   (Liu et al. 2026, Table 2: "maximum extension length after projecting the point cloud
@@ -182,16 +189,21 @@ def _joint_planes_world(model: SlopeModel, planes: np.ndarray):
 
 
 def facet_table(
-    model: SlopeModel, point_facet: np.ndarray, xyz_local: np.ndarray | None = None
+    model: SlopeModel,
+    point_facet: np.ndarray,
+    xyz_local: np.ndarray | None = None,
+    xyz_true_local: np.ndarray | None = None,
 ) -> pd.DataFrame:
     """Truth per facet (see the module docstring).
 
     ``point_facet``: the cloud's facet ids; ``xyz_local``: the cloud's points (world minus
     :attr:`SlopeModel.origin`, same order), for the trace length of the scanned points
-    (without it every trace length comes from the raster).
+    (without it every trace length comes from the raster); ``xyz_true_local``: the same
+    points before range noise, for the scanned plane (without it the scanned plane is NaN).
     """
     scanned: dict[int, np.ndarray] = {}
-    if xyz_local is not None:
+    scanned_true: dict[int, np.ndarray] = {}
+    if xyz_local is not None or xyz_true_local is not None:
         pf = np.asarray(point_facet)
         sel = np.flatnonzero(pf >= 0)
         order = sel[np.argsort(pf[sel], kind="stable")]
@@ -199,7 +211,10 @@ def facet_table(
         ends = np.r_[starts[1:], len(order)]
         for f, a_, b_ in zip(ids, starts, ends, strict=True):
             if b_ - a_ >= 3:
-                scanned[int(f)] = np.asarray(xyz_local, float)[order[a_:b_]]
+                if xyz_local is not None:
+                    scanned[int(f)] = np.asarray(xyz_local, float)[order[a_:b_]]
+                if xyz_true_local is not None:
+                    scanned_true[int(f)] = np.asarray(xyz_true_local, float)[order[a_:b_]]
 
     def trace(fid: int, n: np.ndarray, c: np.ndarray, model_value: float) -> float:
         x = scanned.get(int(fid))
@@ -299,6 +314,16 @@ def facet_table(
                 )
             )
     o = model.origin
+    # the plane of the part of each facet the scan saw (noise-free), NaN under 3 points
+    NS = np.full((len(rows), 3), np.nan)
+    for i, r_ in enumerate(rows):
+        x = scanned_true.get(int(r_["facet_id"]))
+        if x is not None:
+            NS[i] = _fit_plane(x)[1]
+    sdip, sdd = np.full(len(rows), np.nan), np.full(len(rows), np.nan)
+    ok = np.isfinite(NS[:, 0])
+    if ok.any():
+        sdip[ok], sdd[ok] = dip_from_normal(NS[ok])
     N = np.array([r_["n"] for r_ in rows]).reshape(-1, 3)
     C = np.array([r_["c"] for r_ in rows]).reshape(-1, 3)
     Cw = C + o
@@ -334,6 +359,11 @@ def facet_table(
             "joint_ny": JN[:, 1],
             "joint_nz": JN[:, 2],
             "joint_d": JD,
+            "scanned_nx": NS[:, 0],
+            "scanned_ny": NS[:, 1],
+            "scanned_nz": NS[:, 2],
+            "scanned_dip": sdip,
+            "scanned_dip_direction": sdd,
         }
     )
     return df.sort_values("facet_id").reset_index(drop=True)
