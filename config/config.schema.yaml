@@ -542,6 +542,18 @@ properties:
         maximum: 1000
         default: 6.0
         description: largest scatter within a plane / the planes' median (0 keeps all)
+      plane_max_local_relief_ratio:
+        type: number
+        minimum: 0
+        maximum: 1000
+        default: 3.0
+        description: largest relief about local planes / the planes' median (0 keeps all)
+      local_relief_window_spacings:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 10000
+        default: 6.0
+        description: edge of the local-relief windows / working spacing
       min_points:
         type: integer
         minimum: 3

@@ -168,6 +168,10 @@ segment:
                                  #   their extent are not planar: points unassigned (0: keep all)
   plane_max_scatter_ratio: 6.0   # planes whose scatter between neighbours exceeds this multiple of
                                  #   the planes' median are broken rock: unassigned (0: keep all)
+  plane_max_local_relief_ratio: 3.0  # planes whose relief about local planes (windows below)
+                                 #   exceeds this multiple of the planes' median are bumpy
+                                 #   broken rock: unassigned (0: keep all)
+  local_relief_window_spacings: 6.0  # edge of those windows / working spacing
   ground_max_dip_deg: 5.0        # near-horizontal planes at the toe level are the scanned ground
   ground_band_m: 0.5             #   (within this of the cloud's 1st-percentile height; only when
                                  #   the cloud rises >= 5 m), and are dropped

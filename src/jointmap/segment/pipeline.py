@@ -81,6 +81,7 @@ from jointmap.segment.planes import (
     group_median,
     grow_beyond,
     grow_labels,
+    local_relief_m,
     moments_fit,
     relief_from_terms,
     relief_terms,
@@ -290,6 +291,20 @@ class SegmentConfig:
         dropped, their points unassigned. 6: on the nine benchmark sites the joint facets
         reach 4.6 x (far, grazing-incidence facets: range noise grows with range and
         incidence), broken-rock planes 0.97-8.1 x. 0 disables.
+    plane_max_local_relief_ratio : float
+        Broken rock that is smooth between neighbours and planar on the whole but bumpy
+        at the scale of a few working spacings (a strip of blast-damaged rock between two
+        joints): planes whose RMS residual about local planes in square windows of
+        ``local_relief_window_spacings`` working spacings
+        (:func:`jointmap.segment.planes.local_relief_m`) exceeds this multiple of the
+        median over the planes kept so far are dropped, their points unassigned. A joint
+        bends over its waviness wavelength, so in such windows it leaves its noise and
+        roughness. 3: on the 18 benchmark sites of seeds 1-6 (windows of 12 point spacings,
+        the default's 6 working spacings there) the matched planes reach 3.9 x (3 of 913
+        above 3), unmatched broken-rock planes 0.5-5.7 x (16 of 46 above 3). 0 disables.
+    local_relief_window_spacings : float
+        Edge of those windows / working spacing (6: 0.42 m at 3.5 cm point spacing, whose
+        working voxel is 2 spacings).
     ground_max_dip_deg, ground_band_m : float
         The scanned ground (bench, toe platform): planes dipping at most
         ``ground_max_dip_deg`` whose centroid lies within ``ground_band_m`` of the cloud's
@@ -373,6 +388,8 @@ class SegmentConfig:
     min_plane_points: int = 200
     plane_max_relief_ratio: float = 0.015
     plane_max_scatter_ratio: float = 6.0
+    plane_max_local_relief_ratio: float = 3.0
+    local_relief_window_spacings: float = 6.0
     ground_max_dip_deg: float = 5.0
     ground_band_m: float = 0.5
     min_points: int = 500
@@ -433,6 +450,16 @@ class SegmentConfig:
             raise ValueError(
                 "SegmentConfig.plane_max_scatter_ratio must be >= 0, got "
                 f"{self.plane_max_scatter_ratio}"
+            )
+        if not self.plane_max_local_relief_ratio >= 0:
+            raise ValueError(
+                "SegmentConfig.plane_max_local_relief_ratio must be >= 0, got "
+                f"{self.plane_max_local_relief_ratio}"
+            )
+        if not self.local_relief_window_spacings > 0:
+            raise ValueError(
+                "SegmentConfig.local_relief_window_spacings must be > 0, got "
+                f"{self.local_relief_window_spacings}"
             )
         if not self.plane_max_relief_ratio >= 0:
             raise ValueError(
@@ -1534,6 +1561,28 @@ def segment_cloud(
             cfg.plane_max_scatter_ratio,
             ref,
             int(cntp[rough].sum()),
+        )
+    if cfg.plane_max_local_relief_ratio > 0 and keep.sum() >= 3:
+        # broken rock smooth between neighbours and planar on the whole (a long strip of
+        # blast-damaged rock): relief about local planes in windows of a few working
+        # spacings, shorter than a joint's waviness, against the kept planes' median
+        lrel = local_relief_m(
+            p, lab, np.flatnonzero(keep), window_m=cfg.local_relief_window_spacings * s_w
+        )
+        ref_l = float(np.nanmedian(lrel[keep])) if np.isfinite(lrel[keep]).any() else np.nan
+        bumpy = keep & (lrel > cfg.plane_max_local_relief_ratio * ref_l)
+        flags["plane_local_relief_m"] = ref_l
+        flags["n_bumpy_planes"] = int(bumpy.sum())
+        flags["n_bumpy_points"] = int(cntp[bumpy].sum())
+        keep &= ~bumpy
+        logger.info(
+            "%d bumpy planes (relief in %.2f m windows > %.1f x the planes' median %.4f m, "
+            "%d points) left unassigned",
+            int(bumpy.sum()),
+            cfg.local_relief_window_spacings * s_w,
+            cfg.plane_max_local_relief_ratio,
+            ref_l,
+            int(cntp[bumpy].sum()),
         )
     z_low, z_high = np.percentile(p[:: max(1, len(p) // 1_000_000), 2], [1.0, 99.0])
     if cfg.ground_max_dip_deg > 0 and z_high - z_low >= 10.0 * cfg.ground_band_m:

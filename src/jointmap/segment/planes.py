@@ -876,6 +876,41 @@ def cloud_noise_m(noise_m: np.ndarray, counts: np.ndarray) -> float:
     return float(v[o][np.searchsorted(c, 0.5 * c[-1])])
 
 
+def local_relief_m(
+    xyz_m: np.ndarray,
+    label: np.ndarray,
+    planes: np.ndarray,
+    *,
+    window_m: float,
+    max_points: int = 100_000,
+) -> np.ndarray:
+    """RMS residual of each plane's points about local least-squares planes in square
+    in-plane windows of edge ``window_m`` (:func:`jointmap.params.roughness.local_rms_m`),
+    for the labels ``planes`` (NaN elsewhere, and where no window holds 6 points).
+
+    A joint bends over its waviness wavelength, so in windows shorter than that its local
+    planes leave only noise and roughness; blast-damaged rock is rough at every scale. Planes
+    above ``max_points`` points are measured on an even subsample of them.
+    """
+    from jointmap.params.roughness import local_rms_m
+
+    label = np.asarray(label)
+    n_labels = int(max(label.max(initial=-1), np.max(planes, initial=-1))) + 1
+    out = np.full(n_labels, np.nan)
+    sel = np.flatnonzero(label >= 0)
+    order = sel[np.argsort(label[sel], kind="stable")]
+    starts = np.searchsorted(label[order], np.arange(n_labels + 1))
+    for i in np.asarray(planes, np.int64):
+        idx = order[starts[i] : starts[i + 1]]
+        if len(idx) < 6:
+            continue
+        q = xyz_m[idx[:: max(1, len(idx) // max_points)]]
+        q = q - q.mean(axis=0)
+        _, vec = np.linalg.eigh(q.T @ q)
+        out[i] = local_rms_m(q @ vec[:, 1:], q @ vec[:, 0], window_m=window_m)
+    return out
+
+
 def moments_fit(
     xyz_m: np.ndarray, label: np.ndarray, n_labels: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
