@@ -44,12 +44,12 @@ def test_local_relief_of_noise_bumps_and_waviness():
 
 
 def test_bumpy_rock_patch_is_dropped_and_joints_kept():
-    # three joints (2 mm noise) and a patch of bumps of 8 mm over 0.45 m: slopes under 8 deg,
-    # so its local normals agree with its plane and it is one plane without the test
+    # three joints (2 mm noise) and a patch of bumps of 8 mm over 0.3 m, gentle enough for
+    # its local normals to agree with its plane: one plane without the test
     rng = np.random.default_rng(5)
     specs = [([0, 0, 0], [0, 0.94, 0.34]), ([4, 0, 0], [0, 0.5, 0.866]), ([8, 0, 0], [0, 0.8, 0.6])]
     pts = [_patch(rng, o, v, sigma=0.002) for o, v in specs]
-    pts.append(_bumps(rng, [12, 0, 0], [0, 0.7, 0.71], a=0.008, lam=0.45))
+    pts.append(_bumps(rng, [12, 0, 0], [0, 0.7, 0.71], a=0.008, lam=0.3))
     truth = np.repeat(np.arange(4), [len(p) for p in pts])
     xyz = np.concatenate(pts) + UTM
     off = segment_cloud(xyz, config=SegmentConfig(plane_max_local_relief_ratio=0))

@@ -88,9 +88,16 @@ def test_rough_patch_is_dropped_and_noisy_plane_kept():
 
 def test_rough_patch_kept_when_disabled():
     xyz, truth = _site(np.random.default_rng(3))
+    # without the scatter test, the local-relief test (a 15 mm scatter is 15 mm of relief
+    # about any local plane too: > 3 x the planes' median) still drops it
     r = segment_cloud(xyz, config=SegmentConfig(plane_max_scatter_ratio=0))
-    assert _largest_share(r.plane_id, truth, 3) > 0.95
     assert "n_rough_planes" not in r.flags
+    assert (r.plane_id[truth == 3] == -1).all() and r.flags["n_bumpy_planes"] == 1
+    # with both off it is a plane
+    cfg = SegmentConfig(plane_max_scatter_ratio=0, plane_max_local_relief_ratio=0)
+    r = segment_cloud(xyz, config=cfg)
+    assert _largest_share(r.plane_id, truth, 3) > 0.95
+    assert "n_rough_planes" not in r.flags and "n_bumpy_planes" not in r.flags
     assert len(r.planes) == 4
 
 

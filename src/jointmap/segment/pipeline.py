@@ -1526,16 +1526,15 @@ def segment_cloud(
             r2, e2 = _quadric_residual_var(qi[:: max(1, len(qi) // 20000)])
             if e2 > 0:
                 ratio[i] = np.sqrt(max(r2 - sig_n**2, 0.0)) / (2.0 * np.sqrt(e2))
-        nonplanar = keep & (ratio > cfg.plane_max_relief_ratio)
         flags["noise_m"] = sig_n
-        flags["n_nonplanar_planes"] = int(nonplanar.sum())
-        flags["n_nonplanar_points"] = int(cntp[nonplanar].sum())
-        keep &= ~nonplanar
-        logger.info(
+        keep = _unassign(
+            keep,
+            keep & (ratio > cfg.plane_max_relief_ratio),
+            cntp,
+            flags,
+            "nonplanar",
             "%d non-planar patches (relief / extent > %.3f, %d points) left unassigned",
-            int(nonplanar.sum()),
             cfg.plane_max_relief_ratio,
-            int(cntp[nonplanar].sum()),
         )
     if cfg.plane_max_scatter_ratio > 0 and keep.any():
         # broken rock planar on the whole but rough between neighbours: scatter within the
@@ -1549,18 +1548,17 @@ def segment_cloud(
         okw = np.isfinite(scat_w)
         scatter = group_median(scat_w[okw], lab_w[okw], n_pl)
         ref = cloud_noise_m(np.where(keep, scatter, np.nan), cntp)
-        rough = keep & (scatter > cfg.plane_max_scatter_ratio * ref)
         flags["plane_scatter_m"] = ref
-        flags["n_rough_planes"] = int(rough.sum())
-        flags["n_rough_points"] = int(cntp[rough].sum())
-        keep &= ~rough
-        logger.info(
+        keep = _unassign(
+            keep,
+            keep & (scatter > cfg.plane_max_scatter_ratio * ref),
+            cntp,
+            flags,
+            "rough",
             "%d rough planes (scatter > %.1f x the planes' median %.4f m, %d points) left "
             "unassigned",
-            int(rough.sum()),
             cfg.plane_max_scatter_ratio,
             ref,
-            int(cntp[rough].sum()),
         )
     if cfg.plane_max_local_relief_ratio > 0 and keep.sum() >= 3:
         # broken rock smooth between neighbours and planar on the whole (a long strip of
@@ -1570,19 +1568,18 @@ def segment_cloud(
             p, lab, np.flatnonzero(keep), window_m=cfg.local_relief_window_spacings * s_w
         )
         ref_l = float(np.nanmedian(lrel[keep])) if np.isfinite(lrel[keep]).any() else np.nan
-        bumpy = keep & (lrel > cfg.plane_max_local_relief_ratio * ref_l)
         flags["plane_local_relief_m"] = ref_l
-        flags["n_bumpy_planes"] = int(bumpy.sum())
-        flags["n_bumpy_points"] = int(cntp[bumpy].sum())
-        keep &= ~bumpy
-        logger.info(
+        keep = _unassign(
+            keep,
+            keep & (lrel > cfg.plane_max_local_relief_ratio * ref_l),
+            cntp,
+            flags,
+            "bumpy",
             "%d bumpy planes (relief in %.2f m windows > %.1f x the planes' median %.4f m, "
             "%d points) left unassigned",
-            int(bumpy.sum()),
             cfg.local_relief_window_spacings * s_w,
             cfg.plane_max_local_relief_ratio,
             ref_l,
-            int(cntp[bumpy].sum()),
         )
     z_low, z_high = np.percentile(p[:: max(1, len(p) // 1_000_000), 2], [1.0, 99.0])
     if cfg.ground_max_dip_deg > 0 and z_high - z_low >= 10.0 * cfg.ground_band_m:
@@ -1631,6 +1628,16 @@ def segment_cloud(
     )
     flags["rqd_total_pct"] = float(sets["rqd_pct"].iloc[0]) if len(sets) else float("nan")
     return finish(planes, sets)
+
+
+def _unassign(keep, drop, cntp, flags, name, msg, *args):
+    """``keep`` without the planes ``drop``: their counts go to ``flags`` as
+    ``n_{name}_planes`` / ``n_{name}_points`` and ``msg`` is logged with (planes, *args,
+    points)."""
+    flags[f"n_{name}_planes"] = int(drop.sum())
+    flags[f"n_{name}_points"] = int(cntp[drop].sum())
+    logger.info(msg, int(drop.sum()), *args, int(cntp[drop].sum()))
+    return keep & ~drop
 
 
 def _normal_agrees(normals, lab, pn, max_deg):

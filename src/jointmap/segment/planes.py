@@ -15,6 +15,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from jointmap.params.orientation import orient_upward
+from jointmap.params.roughness import local_rms_m
 from jointmap.segment.normals import voxel_downsample
 
 __all__ = [
@@ -892,8 +893,6 @@ def local_relief_m(
     planes leave only noise and roughness; blast-damaged rock is rough at every scale. Planes
     above ``max_points`` points are measured on an even subsample of them.
     """
-    from jointmap.params.roughness import local_rms_m
-
     label = np.asarray(label)
     n_labels = int(max(label.max(initial=-1), np.max(planes, initial=-1))) + 1
     out = np.full(n_labels, np.nan)
