@@ -431,6 +431,9 @@ NOTES = """## Reading the numbers
   measured in-cell scatter) and merges touching pieces of one wavy joint (continuous,
   no kink, union still planar): 17 rock planes, 24 pieces and 2 merged facets remain; most
   remaining pieces are coplanar parts of one facet split by scan shadows (0.2-2 m gaps).
+  Since then two more broken-rock tests drop planes: scatter between neighbours 6 x the
+  planes' median (`plane_max_scatter_ratio`) and relief about local planes in windows of 6
+  working spacings 3 x the planes' median (`plane_max_local_relief_ratio`).
 * Dip direction: `evaluate_segmentation` wraps the azimuth difference; a near-vertical
   plane whose fitted upward normal falls on the other side of the horizon than the
   truth's differs by ~180° there although the planes are 1-2° apart. The 'axial' column

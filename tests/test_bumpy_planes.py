@@ -39,8 +39,10 @@ def test_local_relief_of_noise_bumps_and_waviness():
     assert lr[1] == pytest.approx(np.hypot(0.01 / np.sqrt(2), sigma), rel=0.05)
     assert lr[2] == pytest.approx(sigma, rel=0.1)
     assert np.isnan(lr[3])  # fewer than 6 points
-    # labels not asked for are NaN
-    assert np.isnan(local_relief_m(xyz, lab, np.array([1]), window_m=0.4)[[0, 2, 3]]).all()
+    # labels not asked for are NaN; n_labels covers labels that hold no point (any more)
+    one = local_relief_m(xyz, lab, np.array([1]), window_m=0.4, n_labels=6)
+    assert one.shape == (6,) and np.isnan(one[[0, 2, 3, 4, 5]]).all()
+    assert one[1] == pytest.approx(lr[1])
 
 
 def test_bumpy_rock_patch_is_dropped_and_joints_kept():

@@ -1565,7 +1565,11 @@ def segment_cloud(
         # blast-damaged rock): relief about local planes in windows of a few working
         # spacings, shorter than a joint's waviness, against the kept planes' median
         lrel = local_relief_m(
-            p, lab, np.flatnonzero(keep), window_m=cfg.local_relief_window_spacings * s_w
+            p,
+            lab,
+            np.flatnonzero(keep),
+            window_m=cfg.local_relief_window_spacings * s_w,
+            n_labels=n_pl,
         )
         ref_l = float(np.nanmedian(lrel[keep])) if np.isfinite(lrel[keep]).any() else np.nan
         flags["plane_local_relief_m"] = ref_l

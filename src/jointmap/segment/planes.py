@@ -883,18 +883,22 @@ def local_relief_m(
     planes: np.ndarray,
     *,
     window_m: float,
+    n_labels: int | None = None,
     max_points: int = 100_000,
 ) -> np.ndarray:
     """RMS residual of each plane's points about local least-squares planes in square
     in-plane windows of edge ``window_m`` (:func:`jointmap.params.roughness.local_rms_m`),
-    for the labels ``planes`` (NaN elsewhere, and where no window holds 6 points).
+    for the labels ``planes`` (NaN elsewhere, and where no window holds 6 points); one
+    value per label 0 .. ``n_labels`` - 1 (None: the largest label in ``label`` or
+    ``planes`` + 1).
 
     A joint bends over its waviness wavelength, so in windows shorter than that its local
     planes leave only noise and roughness; blast-damaged rock is rough at every scale. Planes
     above ``max_points`` points are measured on an even subsample of them.
     """
     label = np.asarray(label)
-    n_labels = int(max(label.max(initial=-1), np.max(planes, initial=-1))) + 1
+    top = int(max(label.max(initial=-1), np.max(planes, initial=-1))) + 1
+    n_labels = top if n_labels is None else max(int(n_labels), top)
     out = np.full(n_labels, np.nan)
     sel = np.flatnonzero(label >= 0)
     order = sel[np.argsort(label[sel], kind="stable")]
