@@ -29,7 +29,9 @@ much of the face as on real slopes, plus the four scenarios at 300 k points for 
    * optional (``--modes``): **guided, labels, true cameras, same cap** — the ROIs with the unguided
      working-set cap (the behaviour before ``guided_config``: a finer voxel inside the ROIs);
      **guided, 3D truth boxes** — the truth facets' 3D boxes grown by 0.10 m (the previous
-     version of this benchmark).
+     version of this benchmark); **guided, labels / perturbed, view vote 0.5** — the ROIs
+     back-projected with ``roi.min_view_share`` 0.5 (a point stays where at least half of the
+     cameras that see it box it).
 
 Accuracy with :func:`jointmap.evaluate.evaluate_segmentation` (recall, mean IoU, dip and
 dip-direction RMSE, spacing error), and recall over the set facets in the photographs' field
@@ -86,11 +88,14 @@ DEFAULT_SITES = (
     "granite_steep:300000",
 )
 MODES = ("unguided", "labels", "perturbed", "labels_truth", "perturbed_truth",
-         "labels_truth_same_cap", "labels_nogrow", "truth3d")  # fmt: skip
+         "labels_truth_same_cap", "labels_nogrow", "truth3d", "labels_vote",
+         "perturbed_vote")  # fmt: skip
 MODE_NAMES = {
     "unguided": "unguided",
     "labels": "guided, labels",
     "perturbed": "guided, perturbed",
+    "labels_vote": "guided, labels, view vote 0.5",
+    "perturbed_vote": "guided, perturbed, view vote 0.5",
     "labels_truth": "guided, labels, true cameras",
     "perturbed_truth": "guided, perturbed, true cameras",
     "labels_truth_same_cap": "guided, labels, true cameras, same cap",
@@ -272,7 +277,7 @@ def back_project(site: Site, cams, det: pd.DataFrame, roi_cfg) -> tuple[list, di
     """ROIs (index arrays into ``site.xyz``) from the boxes; roi wall / CPU seconds."""
     from jointmap.roi.backproject import rois_from_boxes
 
-    keys = ("margin_frac", "min_points", "merge_overlap")
+    keys = ("margin_frac", "min_points", "merge_overlap", "min_view_share")
     t0, c0 = time.perf_counter(), time.process_time()
     res = rois_from_boxes(
         site.xyz, cams, det, spacing_m=site.spacing, **{k: roi_cfg[k] for k in keys if k in roi_cfg}
@@ -369,6 +374,11 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
     in_view = set(facets_in_view(site.fid, site.xyz, img["truth_cams"]).tolist())
     view_big = site.set_facets & in_view
     reg["set_facets_in_view"] = f"{len(view_big)}/{len(site.set_facets)}"
+    # the points a perfect ROI would hold: those of the scored set facets; guided work
+    # scales with the ROI points, so 1 / share bounds the speed-up of any box set
+    share = float(np.isin(site.fid, sorted(site.set_facets)).mean())
+    reg["set_facet_share"] = round(share, 3)
+    reg["speedup_bound"] = round(1.0 / share, 2) if share > 0 else np.nan
     for mode in a.modes:
         row = {**base, "mode": MODE_NAMES[mode]}
         prof = a.profile and mode in ("unguided", "labels")
@@ -386,7 +396,10 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
             boxes = det
             if mode.startswith("perturbed"):
                 boxes = perturb_detections(det, cm, np.random.default_rng(a.seed))
-            rois, t = back_project(site, cm, boxes, img["roi_cfg"])
+            roi_cfg = img["roi_cfg"]
+            if mode.endswith("_vote"):  # a point stays where most views that see it box it
+                roi_cfg = {**roi_cfg, "min_view_share": 0.5}
+            rois, t = back_project(site, cm, boxes, roi_cfg)
             row.update(t, n_boxes=len(boxes))
             if not rois:
                 row["note"] = "no ROI: unguided fallback"
@@ -481,6 +494,9 @@ def main(argv=None) -> int:
         "(mean_iou is over each mode's own matches). recall_in_view: recall over the set "
         "facets (>= 200 points) with at least half their points inside the frame of a true "
         "camera (set_facets_in_view of all), the part of the slope photographs can guide. "
+        "set_facet_share: share of the cloud's points on those set facets, the points a "
+        "perfect ROI would hold; speedup_bound = 1 / set_facet_share, the speed-up of such "
+        "ROIs if segmentation work scaled with the ROI points (it scales a little slower). "
         "Guided planes grow beyond the ROIs "
         "(segment.roi_grow) except in the 'not grown' mode.",
         "",

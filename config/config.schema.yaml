@@ -383,6 +383,12 @@ properties:
         maximum: 1
         default: 0.5
         description: overlap share that merges two candidate ROIs
+      min_view_share:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.0
+        description: a point stays in an ROI when this share of the cameras that see it box it (0 = union of the views)
   segment:
     type: object
     additionalProperties: false

@@ -114,6 +114,10 @@ roi:
   margin_frac: 0.05              # boxes grow by this share of their size on every side
   min_points: 50                 # candidate ROIs with fewer visible points are dropped
   merge_overlap: 0.5             # candidates whose point sets have IoU >= this merge
+  min_view_share: 0.0            # > 0: a point stays in an ROI only when at least this share of
+                                 #   the cameras (with boxes) that see it put it in a box; 0.5 =
+                                 #   majority (tighter ROIs, but a view whose detector missed the
+                                 #   joint votes against it); 0: union of the views
 
 segment:
   # Point-cloud segmentation (PCA normals -> set detection on the sphere -> connected

@@ -173,3 +173,40 @@ def test_barrel_distortion_does_not_fold_far_points_into_view():
     assert np.isfinite(uv[0]).all() and np.isfinite(uv[2]).all()
     assert uv[2, 0] == pytest.approx(500 + 1000 * 0.5 * (1 - 0.05 * 0.25))
     assert np.isnan(uv[1]).all() and depth[1] > 0
+
+
+def test_view_vote_keeps_the_points_most_views_box():
+    """Three downward cameras box overlapping strips of a flat grid: a 2 m strip in a,
+    its right half in c, and a strip shifted 1 m right in b. Every camera sees the whole
+    strip x in [0, 3), so the union keeps it all, a majority vote (min_view_share 0.5)
+    keeps only x in [1, 2), boxed by all three, and a fourth camera with no box does not
+    vote (hand-computed pixels: u = 500 + 50 (x - x_cam), v = 500 - 50 y)."""
+    ground = _grid(-4.975, 5, -4.975, 5, 0.0, 0.05)  # half-step offset: no point on a box edge
+    cams = {n: _camera([x, 0, 20]) for n, x in (("a.jpg", 0.0), ("b.jpg", 0.5), ("c.jpg", -0.5))}
+    det = pd.DataFrame(
+        {
+            "image": ["a.jpg", "b.jpg", "c.jpg"],
+            "x1": [500.0, 525.0, 575.0],  # a: x 0-2, b: x 1-3, c: x 1-2
+            "x2": [600.0, 625.0, 625.0],
+            "y1": 400.0,  # y 0-2
+            "y2": 500.0,
+            "score": 1.0,
+            "class": 0,
+        }
+    )
+    g = ground - UTM
+    in_y = (g[:, 1] > 0) & (g[:, 1] < 2)
+    union = rois_from_boxes(ground, cams, det, spacing_m=0.05, margin_frac=0.0)
+    got = np.sort(union.members["point_id"].unique().astype(np.int64))
+    np.testing.assert_array_equal(got, np.flatnonzero(in_y & (g[:, 0] > 0) & (g[:, 0] < 3)))
+    core = np.flatnonzero(in_y & (g[:, 0] > 1) & (g[:, 0] < 2))
+    cams_d = {**cams, "d.jpg": _camera([0.0, 1.0, 20])}  # sees the strip, has no box
+    for cm in (cams, cams_d):
+        vote = rois_from_boxes(ground, cm, det, spacing_m=0.05, margin_frac=0.0, min_view_share=0.5)
+        assert len(vote.rois) == 1 and vote.rois["n_boxes"].iloc[0] == 3
+        np.testing.assert_array_equal(np.sort(vote.members["point_id"].astype(np.int64)), core)
+    # share 1/3: a point boxed by one of its three views stays
+    third = rois_from_boxes(ground, cams, det, spacing_m=0.05, margin_frac=0.0, min_view_share=0.3)
+    np.testing.assert_array_equal(np.sort(third.members["point_id"].unique().astype(np.int64)), got)
+    with pytest.raises(ValueError, match="min_view_share"):
+        rois_from_boxes(ground, cams, det, spacing_m=0.05, min_view_share=1.5)

@@ -3,7 +3,10 @@
 Each box is back-projected through its registered camera: the cloud points that project
 inside the box (enlarged by a margin) and are visible from that camera form a candidate
 ROI; candidates of one discontinuity seen in several images (point-set IoU at least
-``merge_overlap``) are merged.
+``merge_overlap``) are merged. Optionally (``min_view_share`` > 0) a point stays in a
+candidate only when at least that share of the cameras that see it (among the cameras with
+boxes) put it inside one of their boxes: a box is a rectangle around an irregular exposure,
+and its corners take in other ground (soil, broken rock) that other viewpoints box out.
 """
 
 from __future__ import annotations
@@ -100,6 +103,7 @@ def rois_from_boxes(
     merge_overlap: float = 0.5,
     point_ids: np.ndarray | None = None,
     cull: bool = True,
+    min_view_share: float = 0.0,
 ) -> RoiResult:
     """Back-project detection boxes into the cloud and merge them into ROIs.
 
@@ -125,7 +129,16 @@ def rois_from_boxes(
     cull : bool
         Project only the points of the cloud blocks that can fall in each camera's view
         (:class:`~jointmap.roi.project.BlockGrid`); the ROIs are the same either way.
+    min_view_share : float
+        0 (default): a candidate is every visible point inside the box (the union over the
+        views). Above 0: a point is kept only where n_in >= ``min_view_share`` x n_vis, with
+        n_vis the cameras with boxes that see it (z-buffer) and n_in those of them that put
+        it inside a box (margin included); 0.5 is a majority vote. With a detector that
+        misses many boxes, views that missed a joint vote against its points, so keep it at
+        0 unless the boxes are reliable.
     """
+    if not 0.0 <= min_view_share <= 1.0:
+        raise ValueError(f"min_view_share must be within 0-1, got {min_view_share}")
     xyz = np.asarray(xyz, dtype=np.float64)
     if point_ids is None:
         point_ids = np.arange(len(xyz), dtype=np.uint64)
@@ -137,6 +150,11 @@ def rois_from_boxes(
     cand_points: list[np.ndarray] = []
     cand_boxes: list[str] = []
     grid = BlockGrid(xyz) if cull and len(detections) else None
+    vote = min_view_share > 0
+    if vote:
+        n_vis = np.zeros(len(xyz), np.int16)  # cameras (with boxes) that see each point
+        n_in = np.zeros(len(xyz), np.int16)  # ... that put it inside one of their boxes
+        in_box = np.zeros(len(xyz), bool)
     for image, boxes in detections.groupby("image", sort=True):
         cam = cameras.get(image)
         if cam is None:
@@ -149,6 +167,9 @@ def rois_from_boxes(
         vidx = sub[vis]
         u, v = uv[vis, 0], uv[vis, 1]
         tiles = _TileIndex(u, v, cam.width, cam.height)
+        if vote:
+            n_vis[vidx] += 1
+            boxed = []
         logger.debug("roi: %s: %d of %d points projected, %d visible", image, len(sub),
                      len(xyz), len(vidx))  # fmt: skip
         for row in boxes.itertuples(index=False):
@@ -158,11 +179,37 @@ def rois_from_boxes(
             near = tiles.query(x1, x2, y1, y2)
             sel = vidx[near[(u[near] >= x1) & (u[near] < x2) & (v[near] >= y1) & (v[near] < y2)]]
             label = f"{image}:{row.x1:.0f},{row.y1:.0f},{row.x2:.0f},{row.y2:.0f}"
+            if vote:
+                in_box[sel] = True
+                boxed.append(sel)
             if len(sel) < min_points:
                 warnings.append(f"box {label}: {len(sel)} visible points, dropped")
                 continue
             cand_points.append(sel)
             cand_boxes.append(label)
+        if vote and boxed:
+            hit = np.flatnonzero(in_box)
+            n_in[hit] += 1
+            in_box[hit] = False
+    if vote and cand_points:
+        ok = n_in >= min_view_share * n_vis - 1e-9
+        before = sum(len(c) for c in cand_points)
+        kept = [(c[ok[c]], b) for c, b in zip(cand_points, cand_boxes, strict=True)]
+        for c, b in kept:
+            if len(c) < min_points:
+                warnings.append(
+                    f"box {b}: {len(c)} points boxed in >= {min_view_share:g} of the views "
+                    "that see them, dropped"
+                )
+        kept = [(c, b) for c, b in kept if len(c) >= min_points]
+        cand_points = [c for c, _ in kept]
+        cand_boxes = [b for _, b in kept]
+        logger.info(
+            "roi: view vote (share %.2f) kept %d of %d candidate memberships",
+            min_view_share,
+            sum(len(c) for c in cand_points),
+            before,
+        )
     for w in warnings:
         logger.warning("roi: %s", w)
     if not cand_points:

@@ -81,7 +81,13 @@ def roi_stage(
     """Back-project every detection box into the cloud: ``roi/rois.parquet`` and
     ``roi/members.parquet`` (roi_id, point_id). Outlier points are never ROI members."""
     t0 = time.perf_counter()
-    cfg = {"margin_frac": 0.05, "min_points": 50, "merge_overlap": 0.5, **dict(config or {})}
+    cfg = {
+        "margin_frac": 0.05,
+        "min_points": 50,
+        "merge_overlap": 0.5,
+        "min_view_share": 0.0,
+        **dict(config or {}),
+    }
     try:
         reg_metrics = read_provenance(cameras_path).get("metrics", {}) or {}
     except InputError:  # a cameras table from elsewhere, without provenance
