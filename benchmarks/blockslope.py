@@ -449,33 +449,10 @@ def write_site(cfg: BlockSlope, out_dir: Path) -> Path:
 def parse_params(items: list[str]) -> dict:
     """``FIELD=VALUE`` strings -> BlockSlope overrides, each value converted to the type of
     the field's default (ValueError naming the item for an unknown field or a bad value)."""
-    from dataclasses import fields
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _report import parse_overrides
 
-    types = {
-        f.name: type(f.default)
-        for f in fields(BlockSlope)
-        if type(f.default) in (int, float, bool) and f.name not in ("seed", "n_rays")
-    }
-    out = {}
-    for item in items:
-        key, sep, val = item.partition("=")
-        if not sep or key not in types:
-            raise ValueError(
-                f"--param {item!r}: expected FIELD=VALUE with FIELD a BlockSlope "
-                f"number or true/false field ({', '.join(types)})"
-            )
-        try:
-            if types[key] is bool:
-                if val.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError(val)
-                out[key] = val.lower() in ("true", "1")
-            else:
-                out[key] = types[key](val)
-        except ValueError:
-            raise ValueError(
-                f"--param {item!r}: {val!r} is not a valid {types[key].__name__}"
-            ) from None
-    return out
+    return parse_overrides(items, BlockSlope, flag="--param", exclude=("seed", "n_rays"))
 
 
 def main(argv=None) -> int:

@@ -171,7 +171,7 @@ def run_one(spec: dict) -> dict:
     t0 = time.perf_counter()
     # rng_offset: the same site segmented with another RANSAC seed (--rng-offsets)
     seg_seed = spec.get("seed", 0) + spec.get("rng_offset", 0)
-    res = segment_with(spec["method"], xyz[keep], seed=seg_seed)
+    res = segment_with(spec["method"], xyz[keep], seed=seg_seed, **spec.get("segment", {}))
     wall = time.perf_counter() - t0
     pid = np.full(len(xyz), -1, np.int64)
     pid[keep] = res.plane_id
@@ -193,6 +193,15 @@ def run_one(spec: dict) -> dict:
     m["n_sets_truth"] = int(len(ts))
     m["spacing_m"] = res.flags.get("spacing_m")
     return m
+
+
+def parse_segment_options(items: list[str]) -> dict:
+    """``FIELD=VALUE`` strings -> SegmentConfig overrides for our runs (``--segment``)."""
+    from _report import parse_overrides
+
+    from jointmap.segment.pipeline import SegmentConfig
+
+    return parse_overrides(items, SegmentConfig, flag="--segment", none_is_number=True)
 
 
 def code_hash() -> str:
@@ -342,6 +351,35 @@ def miss_table(rows) -> str:
         tot += np.array(v)
         out.append(f"| {site} | " + " | ".join(str(x) for x in v) + " |")
     out.append("| all | " + " | ".join(str(x) for x in tot) + " |")
+    return "\n".join(out)
+
+
+def trace_by_iou_table(rows, edges=(0.5, 0.8, 0.9, 0.95, 1.0)) -> str:
+    """Relative trace-length error of ours by the IoU of the match (all sites pooled): how
+    much of the mean error the partial matches (a facet cut into pieces, merged exposures)
+    carry. From the per-match records (``per_match``)."""
+    iou, tr = [], []
+    for _, _, m in rows:
+        mm = m.get("matches") or {}
+        iou += list(mm.get("iou", []))
+        tr += list(mm.get("trace_rel", []))
+    iou, tr = np.asarray(iou, float), np.asarray(tr, float)
+    ok = np.isfinite(tr)
+    iou, tr = iou[ok], tr[ok]
+    out = [
+        "| match IoU | matches | share | mean trace err. | share of the summed error |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    total = tr.sum()
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        sel = (iou >= lo) & ((iou < hi) if hi < 1.0 else (iou <= hi))
+        if not sel.any():
+            continue
+        out.append(
+            f"| {lo:.2f}-{hi:.2f} | {int(sel.sum())} | {sel.mean():.1%} | {tr[sel].mean():.1%} "
+            f"| {tr[sel].sum() / total:.0%} |"
+        )
+    out.append(f"| all | {len(tr)} | 100% | {tr.mean():.1%} | 100% |")
     return "\n".join(out)
 
 
@@ -504,12 +542,17 @@ def main(argv=None) -> int:
         help="segment every site once per offset added to its RANSAC seed (ours only); the "
         "first offset fills the main tables, all of them the run-to-run spread table",
     )
+    ap.add_argument("--segment", nargs="+", default=[], metavar="FIELD=VALUE",
+                    help="SegmentConfig overrides for our runs (an experiment, e.g. "
+                         "ground_max_dip_deg=0)")  # fmt: skip
     ap.add_argument("--_worker", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a._worker:
         logging.basicConfig(level=logging.WARNING)
         print(json.dumps(run_one(json.loads(a._worker)), default=float))
         return 0
+    seg_opts = parse_segment_options(a.segment)
+    ours = {"segment": seg_opts} if seg_opts else {}
     global REUSE_ANY, USE_CACHE
     REUSE_ANY = a.reuse_sites
     USE_CACHE = not a.no_cache
@@ -560,6 +603,8 @@ def main(argv=None) -> int:
                 offsets = a.rng_offsets if method == "jointmap" else a.rng_offsets[:1]
                 for k, off in enumerate(offsets):
                     spec = {"site": str(d), "method": method, "seed": seed}
+                    if method == "jointmap" and seg_opts:
+                        spec["segment"] = seg_opts
                     if off:
                         spec["rng_offset"] = off
                     m = run_sub(spec)
@@ -581,6 +626,7 @@ def main(argv=None) -> int:
     avg = next((m for _, meth, m in means if meth == "jointmap"), {})
     md += ["## Targets (issue 'Point-cloud core')", "", target_table(avg), ""]
     md += ["## Missed set facets by reason (ours)", "", MISS_NOTE, "", miss_table(ours), ""]
+    md += ["## Trace-length error by match IoU (ours, all sites)", "", trace_by_iou_table(ours), ""]
     if len(a.rng_offsets) > 1:
         md += ["## Run-to-run spread (RANSAC seed)", "", RNG_NOTE, ""]
         md += [rng_table({off: r for off, r in rng_rows.items()}), ""]
@@ -608,7 +654,7 @@ def main(argv=None) -> int:
             ("25 % density", {"thin": 0.25}),
             ("2x noise", {"noise_mm": float(np.sqrt(3.0) * s0)}),
         ):
-            m = run_sub({"site": str(d), "method": "jointmap", "seed": seed, **extra})
+            m = run_sub({"site": str(d), "method": "jointmap", "seed": seed, **extra, **ours})
             rr.append((f"{sc} s{seed} {label}", "jointmap", m))
         md += [
             "## Robustness",
@@ -623,7 +669,7 @@ def main(argv=None) -> int:
         sr = []
         for size in scaling:
             d = site_dir(scen[0], size, seeds[0])
-            m = run_sub({"site": str(d), "method": "jointmap", "seed": seeds[0]})
+            m = run_sub({"site": str(d), "method": "jointmap", "seed": seeds[0], **ours})
             sr.append((size, m))
         lines = [
             "| points | seg+param s | s per M points | peak RSS MB | recall | precision | IoU "
