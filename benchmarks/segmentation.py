@@ -197,6 +197,7 @@ def run_one(spec: dict) -> dict:
 
 def parse_segment_options(items: list[str]) -> dict:
     """``FIELD=VALUE`` strings -> SegmentConfig overrides for our runs (``--segment``)."""
+    sys.path.insert(0, str(ROOT))
     from _report import parse_overrides
 
     from jointmap.segment.pipeline import SegmentConfig

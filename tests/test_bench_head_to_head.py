@@ -71,3 +71,37 @@ def test_miss_table_sums_the_reasons(bench):
     assert lines[2].startswith("| a | 10 | 3 | 2 | 0 | 1 |")
     assert "n/m" in lines[3]
     assert lines[-1] == "| all | 15 | 4 | 2 | 1 | 1 | 0 | 0 |"
+
+
+def test_trace_by_iou_pools_the_matches_of_every_site(bench):
+    rows = [
+        ("a", "jointmap", _m([1, 2, 3], [0.6, 0.97, 1.0], [0] * 3, [0] * 3, [0.4, 0.02, 0.0])),
+        ("b", "jointmap", _m([4], [0.85], [0], [0], [0.18])),
+        ("c", "jointmap", {"error": "failed"}),
+    ]
+    md = bench.trace_by_iou_table(rows)
+    lines = {ln.split("|")[1].strip(): ln for ln in md.splitlines() if ln.startswith("| ")}
+    # 4 matches, summed error 0.6: IoU 0.5-0.8 holds one (0.4, two thirds of the sum),
+    # 0.8-0.9 one (0.18, 30 %), 0.95-1.00 two (mean 1 %, 3 %), 0.9-0.95 none (no row)
+    assert "| 1 | 25.0% | 40.0% | 67% |" in lines["0.50-0.80"]
+    assert "| 1 | 25.0% | 18.0% | 30% |" in lines["0.80-0.90"]
+    assert "| 2 | 50.0% | 1.0% | 3% |" in lines["0.95-1.00"]
+    assert "0.90-0.95" not in lines
+    assert "| 4 | 100% | 15.0% | 100% |" in lines["all"]
+
+
+def test_segment_overrides_take_the_field_types(bench):
+    got = bench.parse_segment_options(
+        ["ground_max_dip_deg=0", "split_at_crossings=false", "min_plane_points=150",
+         "ransac_distance_m=0.01"]
+    )  # fmt: skip
+    assert got == {
+        "ground_max_dip_deg": 0.0,
+        "split_at_crossings": False,
+        "min_plane_points": 150,
+        "ransac_distance_m": 0.01,
+    }
+    assert isinstance(got["min_plane_points"], int)
+    for bad in ("nope=1", "min_plane_points", "min_plane_points=1.5", "roi_grow=maybe"):
+        with pytest.raises(ValueError, match="--segment"):
+            bench.parse_segment_options([bad])
