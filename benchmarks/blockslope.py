@@ -378,16 +378,18 @@ COLS = [
 ]
 
 
-def run_method(method: str, xyz, facet, facets, sets, seed: int = 0) -> dict:
-    """Segment with ``method`` (``jointmap.segment.baselines.segment_with``) after the
-    ingest outlier flags, and score with ``evaluate_segmentation``."""
+def run_method(method: str, xyz, facet, facets, sets, seed: int = 0, options=None) -> dict:
+    """Segment with ``method`` (``jointmap.segment.baselines.segment_with``, with
+    ``options`` for ours) after the ingest outlier flags, and score with
+    ``evaluate_segmentation``."""
     from jointmap.evaluate.metrics import evaluate_segmentation, match_planes
     from jointmap.ingest import flag_outliers
     from jointmap.segment.baselines import segment_with
 
     keep = ~flag_outliers(xyz)
     t0 = time.perf_counter()
-    res = segment_with(method, xyz[keep], seed=seed)
+    opts = dict(options or {}) if method == "jointmap" else {}
+    res = segment_with(method, xyz[keep], seed=seed, **opts)
     wall = time.perf_counter() - t0
     pid = np.full(len(xyz), -1, np.int64)
     pid[keep] = res.plane_id
@@ -462,6 +464,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
     ap.add_argument("--methods", nargs="+", default=["jointmap", "region_growing"])
     ap.add_argument("--out", type=Path, default=RESULTS / "blockslope.md")
+    ap.add_argument("--segment", nargs="+", default=[], metavar="FIELD=VALUE",
+                    help="SegmentConfig overrides for our runs (an experiment)")  # fmt: skip
     ap.add_argument(
         "--write-site",
         type=Path,
@@ -478,6 +482,11 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         over = parse_params(a.param)
+        from _report import parse_overrides
+
+        from jointmap.segment.pipeline import SegmentConfig
+
+        seg_opts = parse_overrides(a.segment, SegmentConfig, flag="--segment", none_is_number=True)
     except ValueError as e:
         ap.error(str(e))
     if a.write_site is not None:
@@ -498,7 +507,7 @@ def main(argv=None) -> int:
             gen_s = time.perf_counter() - t0
             n_f = int((facets["n_points"] >= 200).sum())
             for meth in a.methods:
-                m = run_method(meth, xyz, facet, facets, sets, seed=seed)
+                m = run_method(meth, xyz, facet, facets, sets, seed=seed, options=seg_opts)
                 per.setdefault(meth, []).append(m)
                 rows.append((f"{var} s{seed}", meth, m))
                 label = f"{var} s{seed} ({len(xyz) // 1000} k pts, {n_f} facets) | {meth}"
