@@ -482,11 +482,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         over = parse_params(a.param)
-        from _report import parse_overrides
+        from segmentation import parse_segment_options  # the same --segment as there
 
-        from jointmap.segment.pipeline import SegmentConfig
-
-        seg_opts = parse_overrides(a.segment, SegmentConfig, flag="--segment", none_is_number=True)
+        seg_opts = parse_segment_options(a.segment)
     except ValueError as e:
         ap.error(str(e))
     if a.write_site is not None:

@@ -154,7 +154,6 @@ def rois_from_boxes(
     if vote:
         n_vis = np.zeros(len(xyz), np.int16)  # cameras (with boxes) that see each point
         n_in = np.zeros(len(xyz), np.int16)  # ... that put it inside one of their boxes
-        in_box = np.zeros(len(xyz), bool)
     for image, boxes in detections.groupby("image", sort=True):
         cam = cameras.get(image)
         if cam is None:
@@ -180,7 +179,6 @@ def rois_from_boxes(
             sel = vidx[near[(u[near] >= x1) & (u[near] < x2) & (v[near] >= y1) & (v[near] < y2)]]
             label = f"{image}:{row.x1:.0f},{row.y1:.0f},{row.x2:.0f},{row.y2:.0f}"
             if vote:
-                in_box[sel] = True
                 boxed.append(sel)
             if len(sel) < min_points:
                 warnings.append(f"box {label}: {len(sel)} visible points, dropped")
@@ -188,9 +186,7 @@ def rois_from_boxes(
             cand_points.append(sel)
             cand_boxes.append(label)
         if vote and boxed:
-            hit = np.flatnonzero(in_box)
-            n_in[hit] += 1
-            in_box[hit] = False
+            n_in[np.unique(np.concatenate(boxed))] += 1  # once per camera, however many boxes
     if vote and cand_points:
         ok = n_in >= min_view_share * n_vis - 1e-9
         before = sum(len(c) for c in cand_points)
