@@ -77,6 +77,37 @@ def test_stereonet_svg_and_png(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["stereonet.png", "stereonet.svg"]
 
 
+def test_cardinal_points_sit_on_the_circle_inside_the_figure():
+    """N / E / S / W are drawn just outside the net's circle, at its top, right, bottom and
+    left, and inside the figure (the legend beside the net makes the axes box wider than
+    the circle; mplstereonet's own azimuth labels followed that box: E off the circle, W
+    clipped)."""
+    fig = plot_stereonet(_planes(), SETS, slope_dip=65, slope_dip_direction=200, title="t")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    r = canvas.get_renderer()
+    ax = _net(fig)
+    circ = ax.get_window_extent(r)  # square after the equal aspect: the circle's box
+    assert circ.width == pytest.approx(circ.height, rel=0.01)
+    cx, cy = (circ.x0 + circ.x1) / 2, (circ.y0 + circ.y1) / 2
+    txt = {t.get_text(): t.get_window_extent(r) for t in ax.texts if t.get_gid() == "cardinal"}
+    assert sorted(txt) == ["E", "N", "S", "W"]
+    tol = 0.03 * circ.width
+    n, e, s, w = txt["N"], txt["E"], txt["S"], txt["W"]
+    assert abs((n.x0 + n.x1) / 2 - cx) < tol and circ.y1 <= n.y0 < circ.y1 + tol
+    assert abs((s.x0 + s.x1) / 2 - cx) < tol and circ.y0 - tol < s.y1 <= circ.y0
+    assert abs((e.y0 + e.y1) / 2 - cy) < tol and circ.x1 <= e.x0 < circ.x1 + tol
+    assert abs((w.y0 + w.y1) / 2 - cy) < tol and circ.x0 - tol < w.x1 <= circ.x0
+    fw, fh = fig.bbox.width, fig.bbox.height
+    for b in txt.values():
+        assert 0 <= b.x0 and b.x1 <= fw and 0 <= b.y0 and b.y1 <= fh
+    # the title clears the N label
+    title = ax.title.get_window_extent(r)
+    assert title.y0 >= n.y1
+
+
 def test_stereonet_nan_and_empty(tmp_path):
     planes = _planes()
     planes.loc[3, "dip"] = np.nan

@@ -220,10 +220,20 @@ def plot_stereonet(
         for i, li in enumerate(lines):
             li.set_gid("intersections")
             li.set_label(f"intersections ({len(it)})" if i == 0 else "_nolegend_")
-    ax.set_azimuth_ticks([0, 90, 180, 270], labels=["N", "E", "S", "W"])
+    # cardinal points on the net's own (aspect-adjusted, square) box: mplstereonet's
+    # azimuth ticks sit on a twin polar axes that keeps the unadjusted box, so with the
+    # legend beside the net they land off the circle (E far right, W clipped, N on the title)
+    ax.set_azimuth_ticks([])
+    for label, (x, y, ha, va) in {
+        "N": (0.5, 1.01, "center", "bottom"),
+        "E": (1.01, 0.5, "left", "center"),
+        "S": (0.5, -0.01, "center", "top"),
+        "W": (-0.01, 0.5, "right", "center"),
+    }.items():
+        ax.text(x, y, label, transform=ax.transAxes, ha=ha, va=va, fontsize=11, gid="cardinal")
     ax.grid(True, alpha=0.4)
     if title:
-        ax.set_title(title, y=1.07)
+        ax.set_title(title, y=1.06)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7, frameon=False)
     fig.subplots_adjust(left=0.06, right=0.72)
