@@ -237,3 +237,34 @@ def test_read_benchmark(tmp_path):
     )
     b = read_benchmark(p)
     assert b == {"wall_s": 3.0, "max_rss_mb": 300.0, "cpu_time_s": 2.0, "repeats": 2}
+
+
+def test_residual_histogram_shows_the_inliers_in_mm():
+    """Inliers N(0, 5 mm) and a few sparse points metres off: the bars span +- the 99th
+    percentile of the inliers (mm), hold every inlier inside it, and the title counts those
+    outside; the outliers (not inliers) are not drawn; +- half the spacing is marked."""
+    from jointmap.report.stage import residual_histogram
+
+    rng = np.random.default_rng(3)
+    inl = rng.normal(0.0, 0.005, 2000)
+    out = np.array([-1.2, -0.8, 0.9, 1.1])
+    res = pd.DataFrame(
+        {
+            "residual_m": np.r_[inl, out],
+            "inlier": np.r_[np.ones(2000, bool), np.zeros(4, bool)],
+        }
+    )
+    fig = residual_histogram(res, half_spacing_m=0.0125)
+    ax = fig.axes[0]
+    lim = np.percentile(np.abs(inl * 1000), 99.0)
+    assert ax.get_xlim()[0] >= -lim * 1.1 and ax.get_xlim()[1] <= lim * 1.1
+    heights = sum(p.get_height() for p in ax.patches)
+    inside = int((np.abs(inl * 1000) <= lim).sum())
+    assert heights == inside
+    assert f"{2000 - inside} beyond" in ax.get_title() and "n = 2000" in ax.get_title()
+    marks = sorted(ln.get_xdata()[0] for ln in ax.get_lines() if len(ln.get_xdata()))
+    assert marks == pytest.approx([-12.5, 12.5])
+    assert "(mm)" in ax.get_xlabel()
+    # no inlier column: every finite row; no finite residual: no figure
+    assert residual_histogram(res.drop(columns="inlier").iloc[:2000]).axes[0].patches
+    assert residual_histogram(pd.DataFrame({"residual_m": [np.nan]})) is None

@@ -36,6 +36,7 @@ logger = logging.getLogger(__name__)
 
 __all__ = [
     "STAGES",
+    "residual_histogram",
     "VIEWER_MAX_POINTS",
     "orientation_string",
     "read_benchmark",
@@ -382,24 +383,61 @@ def _register(s: _Site) -> str:
     p = s.path("register/metrics.json")
     if not p.is_file():
         return H.missing("no register/metrics.json (site without images, or not run yet)")
-    parts = ["<h3>Metrics</h3>", H.kv_table(_flatten(_read_json(p)))]
+    metrics = _read_json(p)
+    parts = ["<h3>Metrics</h3>", H.kv_table(_flatten(metrics))]
     res = s.table("register/residuals.parquet")
     if res is not None and len(res):
-        num = res.select_dtypes("number")
-        cands = [c for c in num.columns if "resid" in c.lower()] or list(num.columns[-1:])
-        if cands:
-            from matplotlib.figure import Figure
-
-            v = num[cands[0]].to_numpy(dtype=np.float64)
-            v = v[np.isfinite(v)]
-            fig = Figure(figsize=(5.0, 3.2))
-            ax = fig.add_subplot(111)
-            ax.hist(v, bins=min(40, max(5, len(v) // 5)), color="tab:blue", alpha=0.75)
-            ax.set_xlabel(cands[0])
-            ax.set_ylabel("count")
-            ax.set_title(f"Registration residuals (n = {len(v)})")
+        fig = residual_histogram(res, metrics.get("half_spacing_m"))
+        if fig is not None:
             parts.append("<h3>Residuals</h3>" + H.inline_svg(_figure_svg(fig), prefix="resid"))
     return "".join(parts)
+
+
+def residual_histogram(res: pd.DataFrame, half_spacing_m=None):
+    """Histogram of the ICP residuals (mm) of the inlier correspondences, or of every row
+    where ``res`` has no ``inlier`` column, over ± the 99th percentile of their size (the
+    sparse points far off the cloud, metres away, would squeeze the rest into one bar; how
+    many lie outside is in the title), with ± ``half_spacing_m`` marked. None where
+    ``res`` has no finite residual."""
+    from matplotlib.figure import Figure
+
+    num = res.select_dtypes("number")
+    cands = [c for c in num.columns if "resid" in c.lower()] or list(num.columns[-1:])
+    if not cands:
+        return None
+    col = "residual_m" if "residual_m" in num.columns else cands[0]
+    v = num[col].to_numpy(dtype=np.float64)
+    use = np.isfinite(v)
+    who = "all"
+    if "inlier" in res.columns:
+        use &= res["inlier"].to_numpy(dtype=bool)
+        who = "inlier"
+    v = v[use]
+    if not len(v):
+        return None
+    to_mm = 1000.0 if col.endswith("_m") else 1.0
+    v = v * to_mm
+    lim = float(np.percentile(np.abs(v), 99.0)) or float(np.abs(v).max()) or 1.0
+    shown = np.abs(v) <= lim
+    fig = Figure(figsize=(5.0, 3.2))
+    ax = fig.add_subplot(111)
+    ax.hist(v[shown], bins=40, range=(-lim, lim), color="tab:blue", alpha=0.75)
+    if half_spacing_m is not None and np.isfinite(float(half_spacing_m)):
+        h = float(half_spacing_m) * to_mm
+        for x in (-h, h):
+            ax.axvline(x, color="k", ls="--", lw=1)
+        ax.plot([], [], "k--", lw=1, label="half the TLS spacing")
+        ax.legend(fontsize=7, frameon=False)
+    unit = "mm" if to_mm != 1.0 else ""
+    ax.set_xlabel(f"{col.removesuffix('_m')} ({unit})" if unit else col)
+    ax.set_ylabel("count")
+    out = int((~shown).sum())
+    ax.set_title(
+        f"ICP residuals, {who} points (n = {len(v)}"
+        + (f"; {out} beyond ±{lim:.3g} {unit} not shown)" if out else ")"),
+        fontsize=9,
+    )
+    return fig
 
 
 def _detect(s: _Site) -> str:
