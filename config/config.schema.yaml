@@ -646,6 +646,30 @@ properties:
         maximum: 1
         default: 0.05
         description: largest random-joint share in the mixture
+      set_windows:
+        type: [array, "null"]
+        default: null
+        description: user-drawn set windows replacing the automatic sets (null = automatic)
+        items:
+          type: object
+          additionalProperties: false
+          required: [dip, dip_direction, cone_deg]
+          properties:
+            dip:
+              type: number
+              minimum: 0
+              maximum: 90
+              description: window centre, plane dip (deg)
+            dip_direction:
+              type: number
+              minimum: 0
+              exclusiveMaximum: 360
+              description: window centre, plane dip direction (deg)
+            cone_deg:
+              type: number
+              exclusiveMinimum: 0
+              maximum: 90
+              description: window half-angle about its centre (deg)
       max_planes_per_exposure:
         type: integer
         minimum: 1

@@ -216,3 +216,24 @@ def test_no_height_leaves_wedges_empty(tmp_path, caplog):
     assert "no valid wedge height" in caplog.text
     w = read_table(out["out_wedges"])
     assert len(w) == 0 and "fs" in w.columns
+
+
+def test_set_ids_with_a_gap_from_user_windows(tmp_path):
+    """Set windows keep the user's numbering, so a window that holds no plane leaves a
+    gap (sets 1 and 2 only): every output is still written, the sets keep their ids and
+    values, and the stereonet draws both."""
+    planes = known_planes()
+    planes = planes[planes["set_id"] > 0].reset_index(drop=True)
+    sets, out, _ = _run(tmp_path, planes)
+    assert sorted(sets["set_id"].tolist()) == [1, 2]
+    for row in sets.itertuples():
+        dip, dd = SET_ORIENT[row.set_id]
+        assert row.dip == pytest.approx(dip, abs=1e-6)
+        assert row.spacing_mean_m == pytest.approx(SPACING_M[row.set_id], rel=1e-6)
+    for p in out.values():
+        assert p.is_file(), p
+    svg = out["out_stereonet_svg"].read_text()
+    assert 'id="poles-set-1"' in svg and 'id="poles-set-2"' in svg
+    assert 'id="poles-set-0"' not in svg
+    wed = read_table(out["out_wedges"])
+    assert len(wed) == 1

@@ -175,3 +175,26 @@ def test_segment_section_matches_segment_config():
         if f.name not in ("slope_dip_deg", "slope_dip_direction_deg", "seed")
     }
     assert raw == fields
+
+
+def test_set_windows_from_yaml_reach_the_segment_config(tmp_path):
+    """A window list written in config.yaml passes the schema and becomes SegmentConfig's
+    (dip, dip_direction, cone_deg) triples; a window without its cone stops the run naming
+    the key."""
+    import yaml
+
+    from jointmap.segment.stage import segment_config
+
+    raw = yaml.safe_load((REPO_ROOT / "config" / "config.yaml").read_text())
+    raw["segment"]["set_windows"] = [
+        {"dip": 80, "dip_direction": 225, "cone_deg": 25},
+        {"dip": 20.5, "dip_direction": 310, "cone_deg": 15},
+    ]
+    p = tmp_path / "config.yaml"
+    p.write_text(yaml.safe_dump(raw))
+    cfg = segment_config(load_config(p)["segment"])
+    assert cfg.set_windows == ((80.0, 225.0, 25.0), (20.5, 310.0, 15.0))
+    del raw["segment"]["set_windows"][1]["cone_deg"]
+    p.write_text(yaml.safe_dump(raw))
+    with pytest.raises(ConfigError, match=r"segment\.set_windows\.1.*cone_deg"):
+        load_config(p)

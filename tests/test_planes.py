@@ -569,3 +569,35 @@ def test_group_median_matches_numpy_per_group():
     want = np.array([np.median(v[lab == g]) if (lab == g).any() else np.nan for g in range(41)])
     assert np.allclose(got, want, equal_nan=True)
     assert np.isnan(got[7]) and np.isnan(got[40])
+
+
+def test_set_windows_replace_the_automatic_sets(three_sets):
+    """The three-set cloud with two windows drawn by hand, in the reverse of the automatic
+    order, and a third window where no plane is: set i is window i, the planes of the set
+    left out are unset, the set table's means are those of the window's planes, and the
+    empty window is a warning; the planes themselves are those of the automatic run."""
+    t, auto = three_sets
+    windows = (
+        {"dip": 12.0, "dip_direction": 350.0, "cone_deg": 15.0},  # truth set 2: 10/355
+        {"dip": 38.0, "dip_direction": 125.0, "cone_deg": 15.0},  # truth set 0: 40/120
+        {"dip": 60.0, "dip_direction": 30.0, "cone_deg": 10.0},  # no plane there
+    )
+    r = segment_cloud(t.xyz, config=SegmentConfig(set_windows=windows))
+    assert r.flags["set_source"] == "windows" and r.flags["n_sets"] == 2
+    assert any("set window 2 (60/30, cone 10 deg) holds no plane" in w for w in r.warnings)
+    _, ids = match_planes(t.label, r.plane_id)
+    got = r.planes.set_index("plane_id").loc[ids, "set_id"].to_numpy()
+    want = np.select([t.set_of_plane == 2, t.set_of_plane == 0], [0, 1], -1)
+    assert got.tolist() == want.tolist()
+    assert sorted(r.sets["set_id"].tolist()) == [0, 1]
+    s = r.sets.set_index("set_id")
+    for sid, (dip, dd) in ((0, (10.0, 355.0)), (1, (40.0, 120.0))):
+        ang = axial_angle_deg(
+            dip_dipdir2normal(s.loc[sid, "dip"], s.loc[sid, "dip_direction"]),
+            dip_dipdir2normal(dip, dd),
+        )
+        assert float(np.squeeze(ang)) < 0.5
+        assert s.loc[sid, "n_planes"] == 3
+    # the same planes as without windows (only the grouping differs)
+    assert len(r.planes) == len(auto.planes)
+    assert np.array_equal(np.sort(r.planes["n_points"]), np.sort(auto.planes["n_points"]))

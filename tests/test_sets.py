@@ -17,6 +17,7 @@ from jointmap.segment.sets import (
     merge_set_mixture,
     mixture_labels,
     refine_sets,
+    window_sets,
 )
 
 
@@ -340,3 +341,43 @@ def test_plane_level_sets_too_small_a_set_is_unset_not_absorbed(seed):
     lab = plane_level_sets(v, np.full(len(v), 1000.0), SegmentConfig())
     assert np.all(lab[:7] == 0)
     assert np.all(lab[7:] == -1)
+
+
+def test_window_sets_nearest_window_within_its_cone():
+    """Hand-placed poles against two windows (80/225 cone 25, 20/310 cone 15): the axial
+    angle decides, so a near-vertical plane given by its downward normal (85/045, 15 deg
+    off axially) is in the 80/225 window; a plane in both cones joins the nearer centre;
+    one outside both and a NaN normal are unset; no window gives no sets."""
+    windows = [(80.0, 225.0, 25.0), (20.0, 310.0, 15.0)]
+    dip = np.array([78.0, 85.0, 22.0, 45.0, 45.0, 62.0, 50.0])
+    dd = np.array([222.0, 45.0, 300.0, 100.0, 260.0, 240.0, 280.0])
+    n = dip_dipdir2normal(dip, dd)
+    n[1] *= -1.0  # a normal pointing down: 85/045's axis, 15.0 deg from 80/225
+    n = np.vstack([n, [np.nan] * 3])
+    got = window_sets(n, windows)
+    ang0 = axial_angle_deg(n[:7], dip_dipdir2normal(80.0, 225.0))
+    ang1 = axial_angle_deg(n[:7], dip_dipdir2normal(20.0, 310.0))
+    # the edge cases: 62/240 is 22.9 deg from window 0 (inside its 25), 50/280 is 57.0
+    # from window 0 and 33.8 from window 1: in neither cone
+    assert ang0[5] < 25 and ang1[5] > 15
+    assert ang0[6] > 25 and ang1[6] > 15
+    assert got.tolist() == [0, 0, 1, -1, -1, 0, -1, -1]
+    # a plane inside both cones goes to the nearer centre
+    wide = [(80.0, 225.0, 60.0), (20.0, 310.0, 60.0)]
+    both = window_sets(dip_dipdir2normal(np.array([50.0, 40.0]), np.array([240.0, 300.0])), wide)
+    assert both.tolist() == [0, 1]
+    assert window_sets(n, []).tolist() == [-1] * 8
+
+
+def test_set_windows_config_is_validated():
+    cfg = SegmentConfig(set_windows=[{"dip": 80, "dip_direction": 225, "cone_deg": 25}])
+    assert cfg.set_windows == ((80.0, 225.0, 25.0),)
+    assert SegmentConfig(set_windows=[]).set_windows is None
+    for bad, match in (
+        ([{"dip": 80, "dip_direction": 225}], r"set_windows\[0\].*cone_deg"),
+        ([(95.0, 10.0, 10.0)], r"set_windows\[0\].*out of range"),
+        ([(10.0, 10.0, 0.0)], "out of range"),
+        ([{"dip": 1, "dip_direction": 2, "cone_deg": 3, "kappa": 5}], "unknown key 'kappa'"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            SegmentConfig(set_windows=bad)

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -95,6 +95,7 @@ from jointmap.segment.sets import (
     merge_set_mixture,
     mixture_labels,
     refine_sets,
+    window_sets,
 )
 
 __all__ = ["SegmentConfig", "SegmentResult", "segment_cloud", "PLANE_COLUMNS", "SET_COLUMNS"]
@@ -210,6 +211,11 @@ class SegmentConfig:
         Bounds of the background (random-joint) share in the mixture; the cap keeps a
         sparse broad set (six joints spread over 60 deg of dip direction) from being
         explained as background.
+    set_windows : tuple of (dip_deg, dip_direction_deg, cone_deg), optional
+        Sets drawn by the user, as windows on a stereonet: each plane joins the window
+        nearest its pole within that window's cone (set i = window i,
+        :func:`jointmap.segment.sets.window_sets`), the others are unset; replaces the
+        automatic plane-level grouping above (the extraction of the planes is the same).
     max_planes_per_exposure : int
         Most planes extracted one after another (MSAC on the rest) from one connected
         exposure; extraction also stops after three rounds that yield no plane.
@@ -369,6 +375,7 @@ class SegmentConfig:
     plane_set_kappa_max: float = 60.0
     plane_set_background_min: float = 0.01
     plane_set_background_max: float = 0.05
+    set_windows: tuple | None = None
     max_planes_per_exposure: int = 10000
     edge_angle_deg: float = 10.0
     connect_spacings: float = 2.5
@@ -461,6 +468,8 @@ class SegmentConfig:
                 "SegmentConfig.local_relief_window_spacings must be > 0, got "
                 f"{self.local_relief_window_spacings}"
             )
+        if self.set_windows is not None:
+            object.__setattr__(self, "set_windows", _set_windows(self.set_windows))
         if not self.plane_max_relief_ratio >= 0:
             raise ValueError(
                 "SegmentConfig.plane_max_relief_ratio must be >= 0, got "
@@ -483,6 +492,32 @@ class SegmentConfig:
             raise ValueError(
                 f"SegmentConfig.min_plane_points must be >= 3, got {self.min_plane_points}"
             )
+
+
+def _set_windows(windows) -> tuple | None:
+    """``set_windows`` as a tuple of (dip, dip_direction, cone_deg) float triples, from
+    mappings (``{dip, dip_direction, cone_deg}``, as in config.yaml) or triples; an empty
+    list is None (automatic sets). ValueError naming the window for a bad one."""
+    out = []
+    for i, w in enumerate(windows):
+        try:
+            if isinstance(w, Mapping):
+                extra = set(w) - {"dip", "dip_direction", "cone_deg"}
+                if extra:
+                    raise ValueError(f"unknown key {sorted(extra)[0]!r}")
+                w = (w["dip"], w["dip_direction"], w["cone_deg"])
+            dip, dd, cone = (float(v) for v in w)
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(
+                f"SegmentConfig.set_windows[{i}]: expected dip, dip_direction, cone_deg ({e})"
+            ) from None
+        if not (0 <= dip <= 90 and 0 <= dd < 360 and 0 < cone <= 90):
+            raise ValueError(
+                f"SegmentConfig.set_windows[{i}]: dip {dip:g} (0-90), dip_direction {dd:g} "
+                f"(0-360), cone_deg {cone:g} (0-90] out of range"
+            )
+        out.append((dip, dd, cone))
+    return tuple(out) or None
 
 
 @dataclass(frozen=True)
@@ -1037,12 +1072,31 @@ def sets_in_plane_order(
     planes' centroids ``cen``, fit RMS ``rms`` and the point spacing, each joint (coplanar
     planes) weighs once (:func:`joint_pole_weights`, extent ~ sqrt(points) x spacing)."""
     jw = None
-    if cen is not None and rms is not None and spacing_m is not None and len(pn) > 1:
+    if (
+        not cfg.set_windows
+        and cen is not None
+        and rms is not None
+        and spacing_m is not None
+        and len(pn) > 1
+    ):
         ext = np.sqrt(np.maximum(np.asarray(cntp, float), 1.0)) * float(spacing_m)
         jw = joint_pole_weights(pn, cen, rms, ext, max_angle_deg=cfg.merge_angle_deg)
         flags["n_joints_for_sets"] = int(round(float(jw[np.isfinite(jw)].sum())))
-    psets = plane_level_sets(pn, cntp, cfg, joint_weights=jw)
-    flags["n_sets"] = int(psets.max()) + 1 if len(psets) and psets.max() >= 0 else 0
+    if cfg.set_windows:
+        # the user's set windows replace the automatic grouping (set i = window i)
+        psets = window_sets(pn, cfg.set_windows)
+        counts = np.bincount(psets[psets >= 0], minlength=len(cfg.set_windows))
+        flags["set_source"] = "windows"
+        flags["n_sets"] = int((counts > 0).sum())
+        for i in np.flatnonzero(counts == 0):
+            dip, dd, cone = cfg.set_windows[i]
+            msg = f"set window {i} ({dip:g}/{dd:g}, cone {cone:g} deg) holds no plane"
+            logger.warning(msg)
+            warn.append(msg)
+    else:
+        psets = plane_level_sets(pn, cntp, cfg, joint_weights=jw)
+        flags["set_source"] = "automatic"
+        flags["n_sets"] = int(psets.max()) + 1 if len(psets) and psets.max() >= 0 else 0
     if flags["n_sets"] == 0:
         flags["reasons"].append("no_sets")
         warn.append("no orientation set found among the plane normals")

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from jointmap.params.orientation import orient_upward
+from jointmap.params.orientation import dip_dipdir2normal, orient_upward
 
 __all__ = [
     "SetModel",
@@ -24,6 +24,7 @@ __all__ = [
     "fit_set_mixture",
     "merge_set_mixture",
     "mixture_labels",
+    "window_sets",
 ]
 
 logger = logging.getLogger(__name__)
@@ -533,4 +534,37 @@ def mixture_labels(
     )
     keep = (lp[np.arange(len(best)), best] >= lp[:, s]) | near
     out[fin] = np.where(keep, best, -1)
+    return out
+
+
+def window_sets(normals: np.ndarray, windows) -> np.ndarray:
+    """Sets from user-drawn windows, as on a field stereonet (Dips' set windows): each
+    plane joins the window whose centre lies nearest its pole (axial angle), where that
+    angle is within the window's cone; planes in no window are unset.
+
+    Parameters
+    ----------
+    normals : (P, 3) ndarray
+        Plane normals (any sign; NaN rows are unset).
+    windows : sequence of (dip_deg, dip_direction_deg, cone_deg)
+        Window centres as plane orientations, and their half-angles; set ``i`` is window
+        ``i``.
+
+    Returns
+    -------
+    (P,) int64 ndarray
+        Window index per plane, -1 none.
+    """
+    n = np.asarray(normals, float).reshape(-1, 3)
+    out = np.full(len(n), -1, np.int64)
+    w = np.asarray(windows, float).reshape(-1, 3)
+    if not len(w) or not len(n):
+        return out
+    centres = dip_dipdir2normal(w[:, 0], w[:, 1]).reshape(-1, 3)
+    fin = np.isfinite(n).all(axis=1)
+    u = n[fin] / np.linalg.norm(n[fin], axis=1, keepdims=True)
+    ang = np.degrees(np.arccos(np.clip(np.abs(u @ centres.T), 0.0, 1.0)))
+    best = np.argmin(ang, axis=1)
+    inside = ang[np.arange(len(best)), best] <= w[best, 2]
+    out[fin] = np.where(inside, best, -1)
     return out
