@@ -647,29 +647,17 @@ properties:
         default: 0.05
         description: largest random-joint share in the mixture
       set_windows:
-        type: [array, "null"]
+        type: [array, object, "null"]
         default: null
-        description: user-drawn set windows replacing the automatic sets (null = automatic)
+        description: >-
+          user-drawn set windows replacing the automatic sets: one list for every site, or
+          site name -> list (null = automatic)
         items:
-          type: object
-          additionalProperties: false
-          required: [dip, dip_direction, cone_deg]
-          properties:
-            dip:
-              type: number
-              minimum: 0
-              maximum: 90
-              description: window centre, plane dip (deg)
-            dip_direction:
-              type: number
-              minimum: 0
-              exclusiveMaximum: 360
-              description: window centre, plane dip direction (deg)
-            cone_deg:
-              type: number
-              exclusiveMinimum: 0
-              maximum: 90
-              description: window half-angle about its centre (deg)
+          $ref: "#/$defs/set_window"
+        additionalProperties:
+          type: [array, "null"]
+          items:
+            $ref: "#/$defs/set_window"
       max_planes_per_exposure:
         type: integer
         minimum: 1
@@ -838,3 +826,24 @@ properties:
         default: 200
         description: smallest counted facet/plane
 required: [sites, results]
+$defs:
+  set_window:
+    type: object
+    additionalProperties: false
+    required: [dip, dip_direction, cone_deg]
+    properties:
+      dip:
+        type: number
+        minimum: 0
+        maximum: 90
+        description: window centre, plane dip (deg)
+      dip_direction:
+        type: number
+        minimum: 0
+        exclusiveMaximum: 360
+        description: window centre, plane dip direction (deg)
+      cone_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 90
+        description: window half-angle about its centre (deg)

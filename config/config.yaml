@@ -150,9 +150,10 @@ segment:
   plane_set_background_min: 0.01 # bounds of the random-joint (uniform) share in the mixture
   plane_set_background_max: 0.05
   set_windows: null              # sets drawn by hand instead of found: a list of windows
-                                 #   {dip: 80, dip_direction: 225, cone_deg: 25}, ...; each plane
-                                 #   joins the nearest window within its cone (set i = window i),
-                                 #   the rest are unset (random joints)
+                                 #   {dip: 80, dip_direction: 225, cone_deg: 25}, ... for every
+                                 #   site, or {site: [windows], ...} per site; each plane joins
+                                 #   the nearest window within its cone (set i = window i), the
+                                 #   rest are unset (random joints)
   max_planes_per_exposure: 10000 # most planes extracted from one connected exposure
   edge_angle_deg: 10.0           # largest normal angle between connected neighbours (deg)
   connect_spacings: 2.5          # longest neighbour-graph edge / working voxel edge

@@ -1,7 +1,13 @@
 # Site table, config validation and input functions shared by all rules.
 import sys
 
-from jointmap.config import REPO_ROOT, load_sites, validate_config
+from jointmap.config import (
+    REPO_ROOT,
+    check_site_set_windows,
+    load_sites,
+    site_set_windows,
+    validate_config,
+)
 from jointmap.errors import ConfigError
 
 
@@ -14,6 +20,7 @@ def _stop(message):
 try:
     config.update(validate_config(config, source="config"))
     SITES = {s.site: s for s in load_sites(config["sites"])}
+    check_site_set_windows(config["segment"], SITES)
 except ConfigError as exc:
     _stop(exc)
 
@@ -161,6 +168,13 @@ def get_segment_input(wildcards):
     if detect_mode(wildcards.site) is not None:
         out["members"] = f"{base}/roi/members.parquet"
     return out
+
+
+def get_segment_config(wildcards):
+    """The segment section with the site's own set windows (segment.set_windows per site)."""
+    seg = dict(config["segment"])
+    seg["set_windows"] = site_set_windows(seg, wildcards.site)
+    return seg
 
 
 def get_slope(wildcards):

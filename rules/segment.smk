@@ -15,7 +15,7 @@ rule segment:
         mem_mb=get_segment_mem_mb,
         runtime=120,
     params:
-        cfg=config["segment"],
+        cfg=get_segment_config,
         slope=get_slope,
         seed=config["seed"],
     script:

@@ -420,3 +420,19 @@ def test_training_keeps_its_checkpoints_on_error(tmp_path):
     with pytest.raises(SystemExit):
         run_stage(tmp_path / "t.log", "train_detector", _write_two_then_fail, out)
     assert _files(out) == ["a.parquet", "b.parquet"]  # resume state survives
+
+
+def test_set_windows_for_a_site_not_in_the_table(capsys, tmp_path):
+    text = (REPO_ROOT / "config" / "config.yaml").read_text()
+    text = text.replace("sites: config/sites.tsv", f"sites: {REPO_ROOT / 'config/sites.tsv'}")
+    text = text.replace(
+        "  set_windows: null",
+        "  set_windows: {nrth: [{dip: 80, dip_direction: 225, cone_deg: 25}]}",
+        1,
+    )
+    _check_config(
+        capsys,
+        tmp_path,
+        config_text=text,
+        expected="key 'segment.set_windows.nrth': no such site in the site table",
+    )

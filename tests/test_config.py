@@ -198,3 +198,29 @@ def test_set_windows_from_yaml_reach_the_segment_config(tmp_path):
     p.write_text(yaml.safe_dump(raw))
     with pytest.raises(ConfigError, match=r"segment\.set_windows\.1.*cone_deg"):
         load_config(p)
+
+
+def test_set_windows_per_site():
+    """segment.set_windows may map site names to window lists: each site gets its own
+    (a site not named keeps automatic sets), a name the site table lacks is a config error,
+    and the command line must then name its site."""
+    from jointmap.config import check_site_set_windows, site_set_windows
+
+    base = {"sites": "x.tsv", "results": "r"}
+    per_site = {
+        "north": [{"dip": 80, "dip_direction": 225, "cone_deg": 25}],
+        "south": None,
+    }
+    seg = validate_config({**base, "segment": {"set_windows": per_site}})["segment"]
+    assert site_set_windows(seg, "north") == per_site["north"]
+    assert site_set_windows(seg, "south") is None
+    assert site_set_windows(seg, "east") is None
+    check_site_set_windows(seg, ["north", "south", "east"])
+    with pytest.raises(ConfigError, match=r"segment\.set_windows\.south': no such site"):
+        check_site_set_windows(seg, ["north", "east"])
+    with pytest.raises(ConfigError, match="name the site"):
+        site_set_windows(seg, None)
+    one = [{"dip": 20, "dip_direction": 310, "cone_deg": 15}]
+    assert site_set_windows({"set_windows": one}, None) == one
+    with pytest.raises(ConfigError, match=r"set_windows\.north\.0\.dip': bad value 95"):
+        validate_config({**base, "segment": {"set_windows": {"north": [{**one[0], "dip": 95}]}}})

@@ -166,3 +166,33 @@ def test_snakemake_report(run_dir):
     assert res.returncode == 0, res.stderr[-2000:]
     html = (run_dir / "smk_report.html").read_text(errors="replace")
     assert "stereonet.svg" in html and "report.html" in html
+
+
+def test_set_windows_per_site_reach_the_segment_rule(run_dir):
+    """segment.set_windows given per site (here one window of 90 deg: every plane) reaches
+    the site's segment rule: the rerun of segment and what follows it writes one set."""
+    import shutil
+
+    shutil.copytree(run_dir / "out", run_dir / "out_w", copy_function=shutil.copy2)
+    (run_dir / "windows.yaml").write_text(
+        "segment:\n  set_windows:\n    alpha:\n      - {dip: 45, dip_direction: 90, cone_deg: 90}\n"
+    )
+    res = run_snakemake(
+        run_dir,
+        "--configfile",
+        str(run_dir / "windows.yaml"),
+        "--config",
+        "sites=my_sites.tsv",
+        "results=out_w",
+        "--forcerun",
+        "segment",
+    )
+    assert res.returncode == 0, res.stderr[-4000:]
+    planes = pd.read_parquet(run_dir / "out_w" / "alpha" / "segment" / "planes.parquet")
+    auto = pd.read_parquet(run_dir / "out" / "alpha" / "segment" / "planes.parquet")
+    assert auto["set_id"].nunique() > 1 and len(planes) == len(auto)
+    assert (planes["set_id"] == 0).all()
+    sets = pd.read_parquet(run_dir / "out_w" / "alpha" / "analyse" / "sets.parquet")
+    assert sets["set_id"].tolist() == [0]
+    flags = read_provenance(run_dir / "out_w" / "alpha" / "segment" / "planes.parquet")["flags"]
+    assert flags["set_source"] == "windows"

@@ -61,14 +61,17 @@ def _load_section(configfile: str | None, section: str) -> dict:
 
 
 def _cmd_segment(args: argparse.Namespace) -> int:
+    from jointmap.config import site_set_windows
     from jointmap.segment.stage import segment_stage
 
+    seg = _load_section(args.configfile, "segment")
+    seg["set_windows"] = site_set_windows(seg, args.site)
     res = segment_stage(
         args.cloud,
         args.out_labels,
         args.out_planes,
         members_path=args.members,
-        config=_load_section(args.configfile, "segment"),
+        config=seg,
         slope_dip=args.slope_dip,
         slope_dip_direction=args.slope_dip_direction,
         seed=args.seed,
@@ -233,13 +236,14 @@ def _cmd_detect(args: argparse.Namespace) -> int:
 
 
 def _cmd_check_config(args: argparse.Namespace) -> int:
-    from jointmap.config import load_config, load_sites
+    from jointmap.config import check_site_set_windows, load_config, load_sites
 
     overrides = {}
     if args.sites:
         overrides["sites"] = args.sites
     cfg = load_config(args.configfile, overrides)
     sites = load_sites(cfg["sites"])
+    check_site_set_windows(cfg["segment"], [s.site for s in sites], source=args.configfile)
     for s in sites:
         print(f"{s.site}\t{s.mode}\t{s.cloud}")
     return 0
@@ -399,6 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--slope-dip-direction", type=float, help="slope face dip direction (deg)")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--configfile", help="config.yaml whose `segment` section to use")
+    q.add_argument("--site", help="site whose segment.set_windows to use (when given per site)")
     q.set_defaults(func=_cmd_segment)
 
     q = sub.add_parser("analyse", help="planes.parquet -> sets, spacing, kinematics, wedges, plots")

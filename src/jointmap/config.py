@@ -32,6 +32,8 @@ __all__ = [
     "load_sites",
     "config_schema",
     "sites_schema",
+    "site_set_windows",
+    "check_site_set_windows",
 ]
 
 #: Columns of the site table, in DESIGN.md order.
@@ -186,6 +188,41 @@ def load_config(path: str | Path, overrides: Mapping | None = None) -> dict:
     for key, value in (overrides or {}).items():
         cfg[key] = value
     return validate_config(cfg, source=str(path))
+
+
+def site_set_windows(segment: Mapping, site: str | None) -> list | None:
+    """The set windows of one site from the ``segment`` section: ``set_windows`` itself
+    where it is one list for every site, the site's entry where it maps site names to
+    lists (a site not named there gets automatic sets: None).
+
+    Raises
+    ------
+    ConfigError
+        ``set_windows`` is per site and no site is named (the command line without
+        ``--site``).
+    """
+    w = segment.get("set_windows")
+    if isinstance(w, Mapping):
+        if site is None:
+            raise ConfigError(
+                "key 'segment.set_windows': given per site; name the site (jointmap segment "
+                "--site NAME)"
+            )
+        return w.get(site)
+    return w
+
+
+def check_site_set_windows(segment: Mapping, sites, *, source: str = "config") -> None:
+    """ConfigError naming the first site of a per-site ``segment.set_windows`` that the
+    site table does not have (a misspelt name would silently keep automatic sets)."""
+    w = segment.get("set_windows")
+    if isinstance(w, Mapping):
+        unknown = sorted(set(w) - set(sites))
+        if unknown:
+            raise ConfigError(
+                f"{source}: key 'segment.set_windows.{unknown[0]}': no such site in the site "
+                f"table (sites: {', '.join(sorted(sites))})"
+            )
 
 
 #: Folders under results/ that belong to the workflow, not to a site.
