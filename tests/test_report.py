@@ -268,3 +268,28 @@ def test_residual_histogram_shows_the_inliers_in_mm():
     # no inlier column: every finite row; no finite residual: no figure
     assert residual_histogram(res.drop(columns="inlier").iloc[:2000]).axes[0].patches
     assert residual_histogram(pd.DataFrame({"residual_m": [np.nan]})) is None
+
+
+def test_sets_section_says_how_the_sets_were_made(site, tmp_path):
+    """The plane table's provenance says automatic sets or hand-drawn windows; the sets
+    section shows which, with the windows; without the flag it says nothing."""
+    import shutil
+
+    from jointmap.io import read_table
+
+    res, bench, _, text = site
+    assert "Sets drawn by hand" not in text and "Sets found automatically" not in text
+    for source, flags, expected in (
+        (
+            "windows",
+            {"set_source": "windows", "config": {"set_windows": [[80.0, 225.0, 25.0]]}},
+            "Sets drawn by hand (segment.set_windows): set 0: 80/225 within 25 deg.",
+        ),
+        ("automatic", {"set_source": "automatic"}, "Sets found automatically"),
+    ):
+        r2 = tmp_path / source
+        shutil.copytree(res, r2)
+        p = r2 / "segment" / "planes.parquet"
+        write_table(read_table(p), p, stage="segment", extra={"flags": flags})
+        out = report_stage(SITE, r2, r2 / "report" / "report.html", benchmarks_dir=bench)
+        assert expected in out.read_text(encoding="utf-8")

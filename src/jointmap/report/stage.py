@@ -550,7 +550,30 @@ def _sets(s: _Site) -> str:
                 for a, b in zip(sets["dip"], sets["dip_direction"], strict=True)
             ],
         )
-    return H.table_html(sets, sortable=True)
+    return _set_source(s) + H.table_html(sets, sortable=True)
+
+
+def _set_source(s: _Site) -> str:
+    """One line: whether the sets were found (mixture over the plane poles) or drawn by
+    hand (segment.set_windows, listed), from the plane table's provenance."""
+    p = s.path("segment/planes.parquet")
+    try:
+        flags = read_provenance(p).get("flags", {}) if p.is_file() else {}
+    except Exception:  # provenance unreadable: the provenance section reports it
+        flags = {}
+    if flags.get("set_source") == "windows":
+        wins = (flags.get("config") or {}).get("set_windows") or []
+        desc = "; ".join(
+            f"set {i}: {orientation_string(float(w[0]), float(w[1]))} within {float(w[2]):g} deg"
+            for i, w in enumerate(wins)
+        )
+        return f"<p>Sets drawn by hand (segment.set_windows): {H.esc(desc)}.</p>"
+    if flags.get("set_source") == "automatic":
+        return (
+            "<p>Sets found automatically (Fisher mixture over the plane poles, the number of "
+            "sets by BIC).</p>"
+        )
+    return ""
 
 
 def _planes(s: _Site) -> str:
