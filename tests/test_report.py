@@ -125,7 +125,7 @@ def site(tmp_path_factory):
         res,
         res / "report" / "report.html",
         benchmarks_dir=bench,
-        site_info={**SITE_INFO, "mode": "unguided"},
+        site_info={**SITE_INFO, "mode": "unguided", "site": SITE},
     )
     return res, bench, out, out.read_text(encoding="utf-8")
 
@@ -151,6 +151,9 @@ def test_site_and_sets(site):
     for s in EXPECTED_STRINGS:
         assert s in text
     assert "unguided" in text and "70/120" in text  # slope face
+    # one "site" row, though the workflow's site info names the site too
+    site_table = text[text.index("<h3>Site</h3>") : text.index("<h3>Cloud</h3>")]
+    assert len(re.findall(r"<th[^>]*>site</th>", site_table)) == 1, site_table
 
 
 def test_figures_tables_and_timings(site):

@@ -267,6 +267,8 @@ class _Site:
 def _summary(site: str, s: _Site, site_info: Mapping | None) -> str:
     parts = []
     info = dict(site_info or {})
+    if str(info.get("site", site)) == str(site):
+        info.pop("site", None)  # the first row already names the site
     keys = [("site", site)]
     labels = {
         "slope_dip": "slope dip (deg)",
