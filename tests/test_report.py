@@ -296,3 +296,34 @@ def test_sets_section_says_how_the_sets_were_made(site, tmp_path):
         write_table(read_table(p), p, stage="segment", extra={"flags": flags})
         out = report_stage(SITE, r2, r2 / "report" / "report.html", benchmarks_dir=bench)
         assert expected in out.read_text(encoding="utf-8")
+
+
+def test_evaluation_scores_first_sets_as_a_table(site, tmp_path):
+    """The evaluation section leads with the issue's scores in a fixed order, shows the
+    per-set comparison as a table (one row per matched set), and leaves the metrics file's
+    provenance block to the Provenance section."""
+    res, bench, _, _ = site
+    (res / "evaluate").mkdir(exist_ok=True)
+    m = {
+        "precision": 0.9655,
+        "recall": 0.7778,
+        "mean_iou": 0.9161,
+        "jointmap": {"config_hash": "abc123def", "stage": "evaluate"},
+        "sets": [
+            {"truth_set_id": 1, "pred_set_id": 2, "spacing_rel_error": 0.2464},
+            {"truth_set_id": 0, "pred_set_id": 0, "spacing_rel_error": 0.0413},
+        ],
+        "n_points": 300000,
+    }
+    (res / "evaluate" / "metrics.json").write_text(json.dumps(m))
+    try:
+        text = report_stage(SITE, res, tmp_path / "r.html", benchmarks_dir=bench).read_text()
+    finally:
+        (res / "evaluate" / "metrics.json").unlink()
+    sec = re.search(r'<section id="evaluation">.*?</section>', text, re.S).group(0)
+    scores = sec[sec.index("Scores") : sec.index("Sets against the truth")]
+    assert scores.index("recall") < scores.index("precision") < scores.index("mean_iou")
+    assert "0.7778" in scores and "n_points" not in scores
+    sets = sec[sec.index("Sets against the truth") : sec.index("All figures")]
+    assert len(re.findall(r"<tr>\s*<td", sets)) == 2 and "0.2464" in sets and "0.0413" in sets
+    assert "abc123def" not in sec and "300000" in sec[sec.index("All figures") :]

@@ -357,7 +357,7 @@ def _stages(s: _Site) -> str:
     for stage in names:
         marker = STAGES.get(stage)
         done = marker is not None and s.path(marker).is_file()
-        status = "done" if done else ("running" if stage == "report" else "not run")
+        status = "done" if done else ("this report" if stage == "report" else "not run")
         if marker is None:
             status = "benchmark only"
         b = bench.get(stage, {})
@@ -653,7 +653,38 @@ def _evaluation(s: _Site) -> str:
     p = s.path("evaluate/metrics.json")
     if not p.is_file():
         return H.missing("no evaluate/metrics.json (the site has no truth, or not run yet)")
-    return H.kv_table(_flatten(_read_json(p)))
+    m = _read_json(p)
+    if not isinstance(m, Mapping):
+        return H.missing("evaluate/metrics.json is not a JSON object", "unreadable")
+    m = dict(m)
+    m.pop("jointmap", None)  # provenance: in the Provenance section
+    per_set = m.pop("sets", None)
+    head = [k for k in EVALUATION_HEADLINE if k in m]
+    parts = [
+        "<h3>Scores</h3>",
+        H.kv_table([(k, m.pop(k)) for k in head]),
+    ]
+    if isinstance(per_set, list) and per_set and all(isinstance(r, Mapping) for r in per_set):
+        parts += ["<h3>Sets against the truth</h3>", H.table_html(pd.DataFrame(per_set))]
+    parts += ["<h3>All figures</h3>", H.kv_table(_flatten(m))]
+    return "".join(parts)
+
+
+#: The evaluation figures shown first (issue targets), in this order.
+EVALUATION_HEADLINE = (
+    "recall",
+    "precision",
+    "mean_iou",
+    "dip_rmse_deg",
+    "dip_direction_rmse_deg",
+    "spacing_rel_error",
+    "trace_length_rel_error",
+    "jrc_rmse",
+    "aperture_rmse_mm",
+    "n_matches",
+    "n_truth_facets_counted",
+    "n_pred_planes_counted",
+)
 
 
 def _provenance(s: _Site) -> str:
