@@ -186,3 +186,13 @@ def test_figures_are_byte_identical_across_runs(tmp_path):
     first = save_figure(fig, tmp_path / "c1.svg").read_bytes()
     assert save_figure(fig, tmp_path / "c2.svg").read_bytes() == first
     assert matplotlib.rcParams["svg.hashsalt"] is None
+
+
+def test_legend_names_every_overlay():
+    """Each kinematic overlay drawn has a legend entry with its value (friction circle and
+    lateral limits carried none, so the red circle and the dotted lines were unexplained)."""
+    fig = plot_stereonet(_planes(), SETS, slope_dip=65, slope_dip_direction=200, friction_angle=32)
+    labels = [t.get_text() for t in _net(fig).get_legend().get_texts()]
+    for want in ("slope 65/200", "friction circle 32°", "daylight envelope", "lateral limits ±20°"):
+        assert want in labels, labels
+    assert sum(lab.startswith("lateral limits") for lab in labels) == 1

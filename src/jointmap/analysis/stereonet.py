@@ -194,6 +194,7 @@ def plot_stereonet(
                 bidirectional=False,
             )
             cone.set_gid("friction-cone")
+            cone.set_label(f"friction circle {friction_angle:.0f}°")
         az = slope_dip_direction + np.linspace(-89.5, 89.5, 181)
         app = apparent_dip(slope_dip, slope_dip_direction, az)
         (env,) = _curve(
@@ -205,6 +206,8 @@ def plot_stereonet(
             t = (pole_trend + sign * lateral_limit) % 360.0
             (lat,) = _curve(ax, np.linspace(0.0, 90.0, 10), np.full(10, t), ":", color="m")
             lat.set_gid("lateral-limit")
+            if sign > 0:
+                lat.set_label(f"lateral limits ±{lateral_limit:g}°")
     if intersections is not None and len(intersections):
         ok = np.isfinite(intersections[["trend", "plunge"]].to_numpy(dtype=np.float64)).all(1)
         it = intersections[ok]
