@@ -620,14 +620,15 @@ def main(argv=None) -> int:
                         file=sys.stderr,
                         flush=True,
                     )
-    ours = [r for r in rows if r[1] == "jointmap"]
-    md += ["## Accuracy per site (ours)", "", acc_table(ours), ""]
+    our_rows = [r for r in rows if r[1] == "jointmap"]
+    md += ["## Accuracy per site (ours)", "", acc_table(our_rows), ""]
     means = mean_rows(rows)
     md += ["## Mean over sites, ours and baselines", "", acc_table(means), ""]
     avg = next((m for _, meth, m in means if meth == "jointmap"), {})
     md += ["## Targets (issue 'Point-cloud core')", "", target_table(avg), ""]
-    md += ["## Missed set facets by reason (ours)", "", MISS_NOTE, "", miss_table(ours), ""]
-    md += ["## Trace-length error by match IoU (ours, all sites)", "", trace_by_iou_table(ours), ""]
+    md += ["## Missed set facets by reason (ours)", "", MISS_NOTE, "", miss_table(our_rows), ""]
+    md += ["## Trace-length error by match IoU (ours, all sites)", ""]
+    md += [trace_by_iou_table(our_rows), ""]
     if len(a.rng_offsets) > 1:
         md += ["## Run-to-run spread (RANSAC seed)", "", RNG_NOTE, ""]
         md += [rng_table({off: r for off, r in rng_rows.items()}), ""]
