@@ -367,6 +367,8 @@ def trace_by_iou_table(rows, edges=(0.5, 0.8, 0.9, 0.95, 1.0)) -> str:
     iou, tr = np.asarray(iou, float), np.asarray(tr, float)
     ok = np.isfinite(tr)
     iou, tr = iou[ok], tr[ok]
+    if not len(tr):
+        return "No match with a trace length on either side."
     out = [
         "| match IoU | matches | share | mean trace err. | share of the summed error |",
         "|---|---:|---:|---:|---:|",

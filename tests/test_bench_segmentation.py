@@ -1,0 +1,47 @@
+"""``benchmarks/segmentation.py`` end to end on canned runs: every section it is asked for
+is written, and a ``--segment`` override reaches every run of ours (the per-site table,
+the robustness variants and the scaling sizes), without generating or segmenting a site."""
+
+from __future__ import annotations
+
+from conftest import load_benchmark
+
+
+def test_scaling_and_robustness_runs_carry_the_segment_override(tmp_path, monkeypatch):
+    seg = load_benchmark("segmentation")
+    specs = []
+
+    def fake_site_dir(scenario, n_points, seed):
+        d = tmp_path / f"{scenario}_{n_points}_{seed}"
+        d.mkdir(exist_ok=True)
+        return d
+
+    def fake_run_sub(spec, timeout=3600):
+        specs.append(spec)
+        return {
+            "recall": 0.9,
+            "recall_all": 0.9,
+            "precision": 0.8,
+            "mean_iou": 0.95,
+            "dip_rmse_deg": 0.4,
+            "spacing_rel_error": 0.1,
+            "wall_s": 2.0,
+            "peak_rss_mb": 100.0,
+            "n_matched_sets": 3,
+            "n_sets_truth": 3,
+        }
+
+    monkeypatch.setattr(seg, "site_dir", fake_site_dir)
+    monkeypatch.setattr(seg, "run_sub", fake_run_sub)
+    out = tmp_path / "bench.md"
+    argv = ["--scenarios", "limestone_blocky", "--seeds", "1", "--n-points", "1000"]
+    argv += ["--scaling", "2000", "--robustness", "--segment", "min_plane_points=300"]
+    assert seg.main([*argv, "--out", str(out)]) == 0
+    md = out.read_text()
+    assert "## Robustness" in md and "## Scaling (ours)" in md
+    assert "| 2,000 |" in md  # the scaling row of the requested size
+    # 1 per-site run + 4 robustness variants + 1 scaling size, all ours, all overridden
+    assert len(specs) == 6
+    assert all(s["method"] == "jointmap" for s in specs)
+    assert all(s.get("segment") == {"min_plane_points": 300} for s in specs)
+    assert sorted(s.get("thin", 1.0) for s in specs) == [0.25, 0.5, 1.0, 1.0, 1.0, 1.0]
