@@ -584,6 +584,18 @@ properties:
         maximum: 90
         default: 10.0
         description: normal agreement for a plane's band (deg)
+      plane_normal_scatter_factor:
+        type: number
+        minimum: 0
+        maximum: 100
+        default: 2.6
+        description: widen the normal agreement to this x the plane's median inlier normal angle (0 off)
+      plane_normal_adaptive_max_deg:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 90
+        default: 25.0
+        description: cap of the widened normal agreement (deg)
       plane_kde_cone_deg:
         type: number
         exclusiveMinimum: 0

@@ -136,6 +136,9 @@ segment:
   assign_max_deg: 20.0           # a normal farther than this from every set mean is unset
   plane_normal_max_deg: 10.0     # points whose normal is farther than this from a plane do not
                                  #   shape its residual band
+  plane_normal_scatter_factor: 2.6  # ... widened to this x the median angle of the plane's
+                                 #   inlier normals where they scatter more (0: off)
+  plane_normal_adaptive_max_deg: 25.0  # the widened angle's cap (deg)
   max_sets: 12                   # most sets reported
   unset_planes: true             # also form planes from planar points of no set (random joints)
   plane_kde_cone_deg: 9.0        # sets from plane poles: density smoothing cone (deg)

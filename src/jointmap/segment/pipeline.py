@@ -170,6 +170,15 @@ class SegmentConfig:
         more stay apart. Default 10, the exposure graph's ``edge_angle_deg`` (9-12 give
         recall 0.867-0.879 and precision 0.887-0.899 on the 9-site benchmark, 10: 0.876 /
         0.899 against 0.867 / 0.897 at the earlier 12).
+    plane_normal_scatter_factor, plane_normal_adaptive_max_deg : float
+        Where a plane's working normals scatter more than the fixed angle allows (high
+        noise or relief for the working voxel: a noisy, rough or capped dense cloud), the
+        angle of the plane's fit is raised to ``plane_normal_scatter_factor`` x the median
+        angle between its MSAC inliers' normals and its normal (2.6: about the 99th
+        percentile of a 2-D Gaussian scatter of the normal), at most
+        ``plane_normal_adaptive_max_deg`` (never below ``plane_normal_max_deg``); a fixed
+        10 deg kept half the points of small facets whose normals scatter 8-10 deg
+        (median) and cut them below the smallest exposure. 0 disables.
     unset_planes : bool
         Keep planes whose normal is near no set mean (random joints), set_id -1.
     plane_kde_cone_deg, plane_peak_separation_deg, plane_min_set_share : float
@@ -362,6 +371,8 @@ class SegmentConfig:
     min_set_share: float = 0.02
     assign_max_deg: float = 20.0
     plane_normal_max_deg: float = 10.0
+    plane_normal_scatter_factor: float = 2.6
+    plane_normal_adaptive_max_deg: float = 25.0
     max_sets: int = 12
     unset_planes: bool = True
     plane_kde_cone_deg: float = 9.0
@@ -452,6 +463,16 @@ class SegmentConfig:
         if not 0 <= self.normal_shift_share <= 1:
             raise ValueError(
                 f"SegmentConfig.normal_shift_share must be in [0, 1], got {self.normal_shift_share}"
+            )
+        if not self.plane_normal_scatter_factor >= 0:
+            raise ValueError(
+                "SegmentConfig.plane_normal_scatter_factor must be >= 0, got "
+                f"{self.plane_normal_scatter_factor}"
+            )
+        if not 0 < self.plane_normal_adaptive_max_deg <= 90:
+            raise ValueError(
+                "SegmentConfig.plane_normal_adaptive_max_deg must be in (0, 90], got "
+                f"{self.plane_normal_adaptive_max_deg}"
             )
         if not self.plane_max_scatter_ratio >= 0:
             raise ValueError(
@@ -859,14 +880,28 @@ def _merge_coplanar_pairs(p, lab, pn, pd_, band, pairs, max_angle_deg):
     return lab, n_m
 
 
+def _scatter_cos(nq: np.ndarray, nrm: np.ndarray, cfg) -> float:
+    """Cosine of the normal-agreement angle that a plane's own normal scatter asks for:
+    ``plane_normal_scatter_factor`` x the median angle between the normals ``nq`` (of the
+    plane's MSAC inliers) and ``nrm``, at most ``plane_normal_adaptive_max_deg`` (1.0,
+    no widening, when disabled or with fewer than 3 normals)."""
+    if not cfg.plane_normal_scatter_factor > 0 or len(nq) < 3:
+        return 1.0
+    c = np.clip(np.abs(np.nan_to_num(nq) @ nrm), 0.0, 1.0)
+    med_deg = float(np.degrees(np.arccos(np.median(c))))
+    deg = min(cfg.plane_normal_scatter_factor * med_deg, cfg.plane_normal_adaptive_max_deg)
+    return float(np.cos(np.radians(deg)))
+
+
 def _extract_plane(w, normals, rest, *, thr, band_max, cos_agree, cfg, rng):
     """Dominant plane of the working points ``rest``: MSAC, then least squares on points
     within a band that adapts to the plane's own scatter (waviness, noise).
 
     The band is ``band_sigma`` x 1.4826 MAD of the residuals of the points inside a window
     of twice the current band whose local normal agrees with the plane, so that points of
-    other surfaces in the exposure do not inflate it. Returns (normal, d, band, inlier
-    indices) or None.
+    other surfaces in the exposure do not inflate it; the agreement angle is
+    ``plane_normal_max_deg``, widened to the plane's own normal scatter
+    (:func:`_scatter_cos`). Returns (normal, d, band, inlier indices) or None.
     """
     q = w[rest]
     fit = fit_plane_msac(q, threshold_m=thr, n_trials=cfg.ransac_trials, rng=rng)
@@ -875,6 +910,7 @@ def _extract_plane(w, normals, rest, *, thr, band_max, cos_agree, cfg, rng):
     nrm, dd = fit.normal, fit.d
     nq = normals[rest]
     band = thr
+    cos_agree = min(cos_agree, _scatter_cos(nq[np.abs(q @ nrm + dd) <= thr], nrm, cfg))
     for _ in range(6):
         res = np.abs(q @ nrm + dd)
         agree = ~(np.abs(np.nan_to_num(nq) @ nrm) < cos_agree)
