@@ -888,7 +888,12 @@ def _scatter_cos(nq: np.ndarray, nrm: np.ndarray, cfg) -> float:
     if not cfg.plane_normal_scatter_factor > 0 or len(nq) < 3:
         return 1.0
     c = np.clip(np.abs(np.nan_to_num(nq) @ nrm), 0.0, 1.0)
-    med_deg = float(np.degrees(np.arccos(np.median(c))))
+    q25, med_deg, q75 = np.degrees(np.arccos(np.percentile(c, [75.0, 50.0, 25.0])))
+    # scatter, not a second surface: the angles of noisy normals about the plane's follow
+    # a Rayleigh law (quartile ratio 0.455); points of another surface inside the band (an
+    # edge, a groove's flanks) add a separate mode and the ratio falls
+    if not q25 >= 0.3 * q75:
+        return 1.0
     deg = min(cfg.plane_normal_scatter_factor * med_deg, cfg.plane_normal_adaptive_max_deg)
     return float(np.cos(np.radians(deg)))
 
