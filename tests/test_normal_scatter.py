@@ -73,6 +73,20 @@ def test_a_clean_plane_keeps_the_fixed_angle():
     assert a == b == pytest.approx(1.0, abs=1e-3)
 
 
+def test_a_second_surface_in_the_band_is_not_taken_for_scatter():
+    # half the normals sharp (0.3 deg), half leaning 11 deg to either side (a groove's two
+    # flanks): median ~11 deg, but quartile ratio ~0.03, not a Rayleigh scatter; the fixed
+    # 10 deg stays and keeps only the sharp half
+    xyz, nrm = _noisy_plane(0.3)
+    half = np.arange(len(xyz)) % 2 == 1
+    side = np.where(np.arange(len(xyz)) % 4 == 1, 1.0, -1.0)
+    t = np.tan(np.radians(11.0)) * side[half]
+    nrm[half] = np.column_stack([t, np.zeros(half.sum()), np.ones(half.sum())])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    share = _kept_share(xyz, nrm, SegmentConfig())
+    assert share == pytest.approx(0.5, abs=0.01)
+
+
 @pytest.mark.parametrize(
     "kw, field",
     [
