@@ -176,9 +176,11 @@ class SegmentConfig:
         angle of the plane's fit is raised to ``plane_normal_scatter_factor`` x the median
         angle between its MSAC inliers' normals and its normal (2.6: about the 99th
         percentile of a 2-D Gaussian scatter of the normal), at most
-        ``plane_normal_adaptive_max_deg`` (never below ``plane_normal_max_deg``); a fixed
-        10 deg kept half the points of small facets whose normals scatter 8-10 deg
-        (median) and cut them below the smallest exposure. 0 disables.
+        ``plane_normal_adaptive_max_deg`` (never below ``plane_normal_max_deg``), and only
+        where those angles spread like noise (quartiles q25 >= 0.3 q75, a Rayleigh law
+        gives 0.455), not as a second surface inside the band; a fixed 10 deg kept half
+        the points of small facets whose normals scatter 8-10 deg (median) and cut them
+        below the smallest exposure. 0 disables.
     unset_planes : bool
         Keep planes whose normal is near no set mean (random joints), set_id -1.
     plane_kde_cone_deg, plane_peak_separation_deg, plane_min_set_share : float
