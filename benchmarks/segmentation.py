@@ -527,7 +527,12 @@ def main(argv=None) -> int:
     ap.add_argument("--scenarios", nargs="+", default=None)
     ap.add_argument("--seeds", nargs="+", type=int, default=None)
     ap.add_argument("--n-points", type=int, default=None)
-    ap.add_argument("--baselines", nargs="*", default=None, help="baseline methods to run")
+    ap.add_argument(
+        "--baselines",
+        nargs="*",
+        default=None,
+        help=f"baseline methods to run (bare: all of {', '.join(BASELINES)})",
+    )
     ap.add_argument("--scaling", nargs="*", type=int, default=None, help="sizes, points")
     ap.add_argument("--robustness", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
@@ -567,9 +572,16 @@ def main(argv=None) -> int:
         robust = True
     else:
         seeds, n = a.seeds or [1], a.n_points or 300_000
-        baselines = a.baselines or []
+        # bare --baselines: every baseline, as with --full
+        baselines = list(BASELINES) if a.baselines == [] else (a.baselines or [])
         scaling = a.scaling or []
         robust = a.robustness
+    unknown = sorted(set(baselines) - set(BASELINES))
+    if unknown:
+        ap.error(
+            f"--baselines: unknown method(s) {', '.join(unknown)}; "
+            f"choose from {', '.join(BASELINES)}"
+        )
     out_path = a.out or RESULTS / ("segmentation.md" if a.full else "segmentation_quick.md")
     t_start = time.perf_counter()
     md = [

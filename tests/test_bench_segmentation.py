@@ -45,3 +45,48 @@ def test_scaling_and_robustness_runs_carry_the_segment_override(tmp_path, monkey
     assert all(s["method"] == "jointmap" for s in specs)
     assert all(s.get("segment") == {"min_plane_points": 300} for s in specs)
     assert sorted(s.get("thin", 1.0) for s in specs) == [0.25, 0.5, 1.0, 1.0, 1.0, 1.0]
+
+
+def _canned(tmp_path, monkeypatch, seg, specs):
+    def fake_site_dir(scenario, n_points, seed):
+        d = tmp_path / f"{scenario}_{n_points}_{seed}"
+        d.mkdir(exist_ok=True)
+        return d
+
+    def fake_run_sub(spec, timeout=3600):
+        specs.append(spec)
+        return {"recall": 0.9, "precision": 0.8, "mean_iou": 0.95, "wall_s": 1.0}
+
+    monkeypatch.setattr(seg, "site_dir", fake_site_dir)
+    monkeypatch.setattr(seg, "run_sub", fake_run_sub)
+
+
+def test_bare_baselines_flag_runs_every_baseline(tmp_path, monkeypatch):
+    seg = load_benchmark("segmentation")
+    specs = []
+    _canned(tmp_path, monkeypatch, seg, specs)
+    argv = ["--scenarios", "limestone_blocky", "--seeds", "1", "--n-points", "1000"]
+    assert seg.main([*argv, "--baselines", "--out", str(tmp_path / "a.md")]) == 0
+    assert [s["method"] for s in specs] == ["jointmap", *seg.BASELINES]
+    specs.clear()
+    assert seg.main([*argv, "--baselines", "ransac", "--out", str(tmp_path / "b.md")]) == 0
+    assert [s["method"] for s in specs] == ["jointmap", "ransac"]
+    specs.clear()
+    assert seg.main([*argv, "--out", str(tmp_path / "c.md")]) == 0
+    assert [s["method"] for s in specs] == ["jointmap"]
+
+
+def test_unknown_baseline_is_a_usage_error(tmp_path, monkeypatch, capsys):
+    seg = load_benchmark("segmentation")
+    specs = []
+    _canned(tmp_path, monkeypatch, seg, specs)
+    argv = ["--scenarios", "limestone_blocky", "--seeds", "1", "--baselines", "ransack"]
+    try:
+        seg.main([*argv, "--out", str(tmp_path / "a.md")])
+    except SystemExit as e:
+        assert e.code == 2
+    else:
+        raise AssertionError("an unknown baseline must stop the run")
+    err = capsys.readouterr().err
+    assert "ransack" in err and "region_growing" in err
+    assert specs == []
