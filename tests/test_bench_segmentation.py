@@ -7,9 +7,9 @@ from __future__ import annotations
 from conftest import load_benchmark
 
 
-def test_scaling_and_robustness_runs_carry_the_segment_override(tmp_path, monkeypatch):
-    seg = load_benchmark("segmentation")
-    specs = []
+def _canned(tmp_path, monkeypatch, seg, specs, result):
+    """Replace the site generator and the worker runs of ``seg`` by canned ones; every
+    run's spec is appended to ``specs`` and returns ``result``."""
 
     def fake_site_dir(scenario, n_points, seed):
         d = tmp_path / f"{scenario}_{n_points}_{seed}"
@@ -18,21 +18,28 @@ def test_scaling_and_robustness_runs_carry_the_segment_override(tmp_path, monkey
 
     def fake_run_sub(spec, timeout=3600):
         specs.append(spec)
-        return {
-            "recall": 0.9,
-            "recall_all": 0.9,
-            "precision": 0.8,
-            "mean_iou": 0.95,
-            "dip_rmse_deg": 0.4,
-            "spacing_rel_error": 0.1,
-            "wall_s": 2.0,
-            "peak_rss_mb": 100.0,
-            "n_matched_sets": 3,
-            "n_sets_truth": 3,
-        }
+        return dict(result)
 
     monkeypatch.setattr(seg, "site_dir", fake_site_dir)
     monkeypatch.setattr(seg, "run_sub", fake_run_sub)
+
+
+def test_scaling_and_robustness_runs_carry_the_segment_override(tmp_path, monkeypatch):
+    seg = load_benchmark("segmentation")
+    specs = []
+    result = {
+        "recall": 0.9,
+        "recall_all": 0.9,
+        "precision": 0.8,
+        "mean_iou": 0.95,
+        "dip_rmse_deg": 0.4,
+        "spacing_rel_error": 0.1,
+        "wall_s": 2.0,
+        "peak_rss_mb": 100.0,
+        "n_matched_sets": 3,
+        "n_sets_truth": 3,
+    }
+    _canned(tmp_path, monkeypatch, seg, specs, result)
     out = tmp_path / "bench.md"
     argv = ["--scenarios", "limestone_blocky", "--seeds", "1", "--n-points", "1000"]
     argv += ["--scaling", "2000", "--robustness", "--segment", "min_plane_points=300"]
@@ -47,24 +54,13 @@ def test_scaling_and_robustness_runs_carry_the_segment_override(tmp_path, monkey
     assert sorted(s.get("thin", 1.0) for s in specs) == [0.25, 0.5, 1.0, 1.0, 1.0, 1.0]
 
 
-def _canned(tmp_path, monkeypatch, seg, specs):
-    def fake_site_dir(scenario, n_points, seed):
-        d = tmp_path / f"{scenario}_{n_points}_{seed}"
-        d.mkdir(exist_ok=True)
-        return d
-
-    def fake_run_sub(spec, timeout=3600):
-        specs.append(spec)
-        return {"recall": 0.9, "precision": 0.8, "mean_iou": 0.95, "wall_s": 1.0}
-
-    monkeypatch.setattr(seg, "site_dir", fake_site_dir)
-    monkeypatch.setattr(seg, "run_sub", fake_run_sub)
+SMALL = {"recall": 0.9, "precision": 0.8, "mean_iou": 0.95, "wall_s": 1.0}
 
 
 def test_bare_baselines_flag_runs_every_baseline(tmp_path, monkeypatch):
     seg = load_benchmark("segmentation")
     specs = []
-    _canned(tmp_path, monkeypatch, seg, specs)
+    _canned(tmp_path, monkeypatch, seg, specs, SMALL)
     argv = ["--scenarios", "limestone_blocky", "--seeds", "1", "--n-points", "1000"]
     assert seg.main([*argv, "--baselines", "--out", str(tmp_path / "a.md")]) == 0
     assert [s["method"] for s in specs] == ["jointmap", *seg.BASELINES]
@@ -79,7 +75,7 @@ def test_bare_baselines_flag_runs_every_baseline(tmp_path, monkeypatch):
 def test_unknown_baseline_is_a_usage_error(tmp_path, monkeypatch, capsys):
     seg = load_benchmark("segmentation")
     specs = []
-    _canned(tmp_path, monkeypatch, seg, specs)
+    _canned(tmp_path, monkeypatch, seg, specs, SMALL)
     argv = ["--scenarios", "limestone_blocky", "--seeds", "1", "--baselines", "ransack"]
     try:
         seg.main([*argv, "--out", str(tmp_path / "a.md")])
