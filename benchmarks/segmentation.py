@@ -565,15 +565,14 @@ def main(argv=None) -> int:
     REUSE_ANY = a.reuse_sites
     USE_CACHE = not a.no_cache
     scen = a.scenarios or list(SCENARIOS)
+    # named baselines as given; a bare --baselines every one; none given: all with --full
+    baselines = a.baselines or (list(BASELINES) if a.baselines == [] or a.full else [])
     if a.full:
         seeds, n = a.seeds or [1, 2, 3], a.n_points or 1_000_000
-        baselines = list(BASELINES) if a.baselines is None else a.baselines
         scaling = a.scaling or [1_000_000, 4_000_000, 12_800_000]  # bare --scaling too
         robust = True
     else:
         seeds, n = a.seeds or [1], a.n_points or 300_000
-        # bare --baselines: every baseline, as with --full
-        baselines = list(BASELINES) if a.baselines == [] else (a.baselines or [])
         scaling = a.scaling or []
         robust = a.robustness
     unknown = sorted(set(baselines) - set(BASELINES))

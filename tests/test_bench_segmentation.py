@@ -4,12 +4,26 @@ the robustness variants and the scaling sizes), without generating or segmenting
 
 from __future__ import annotations
 
+import pytest
 from conftest import load_benchmark
 
+FULL = {
+    "recall": 0.9,
+    "recall_all": 0.9,
+    "precision": 0.8,
+    "mean_iou": 0.95,
+    "dip_rmse_deg": 0.4,
+    "spacing_rel_error": 0.1,
+    "wall_s": 2.0,
+    "peak_rss_mb": 100.0,
+    "n_matched_sets": 3,
+    "n_sets_truth": 3,
+}
 
-def _canned(tmp_path, monkeypatch, seg, specs, result):
+
+def _canned(tmp_path, monkeypatch, seg, specs):
     """Replace the site generator and the worker runs of ``seg`` by canned ones; every
-    run's spec is appended to ``specs`` and returns ``result``."""
+    run's spec is appended to ``specs`` and returns ``FULL``."""
 
     def fake_site_dir(scenario, n_points, seed):
         d = tmp_path / f"{scenario}_{n_points}_{seed}"
@@ -18,7 +32,7 @@ def _canned(tmp_path, monkeypatch, seg, specs, result):
 
     def fake_run_sub(spec, timeout=3600):
         specs.append(spec)
-        return dict(result)
+        return dict(FULL)
 
     monkeypatch.setattr(seg, "site_dir", fake_site_dir)
     monkeypatch.setattr(seg, "run_sub", fake_run_sub)
@@ -27,19 +41,7 @@ def _canned(tmp_path, monkeypatch, seg, specs, result):
 def test_scaling_and_robustness_runs_carry_the_segment_override(tmp_path, monkeypatch):
     seg = load_benchmark("segmentation")
     specs = []
-    result = {
-        "recall": 0.9,
-        "recall_all": 0.9,
-        "precision": 0.8,
-        "mean_iou": 0.95,
-        "dip_rmse_deg": 0.4,
-        "spacing_rel_error": 0.1,
-        "wall_s": 2.0,
-        "peak_rss_mb": 100.0,
-        "n_matched_sets": 3,
-        "n_sets_truth": 3,
-    }
-    _canned(tmp_path, monkeypatch, seg, specs, result)
+    _canned(tmp_path, monkeypatch, seg, specs)
     out = tmp_path / "bench.md"
     argv = ["--scenarios", "limestone_blocky", "--seeds", "1", "--n-points", "1000"]
     argv += ["--scaling", "2000", "--robustness", "--segment", "min_plane_points=300"]
@@ -54,13 +56,10 @@ def test_scaling_and_robustness_runs_carry_the_segment_override(tmp_path, monkey
     assert sorted(s.get("thin", 1.0) for s in specs) == [0.25, 0.5, 1.0, 1.0, 1.0, 1.0]
 
 
-SMALL = {"recall": 0.9, "precision": 0.8, "mean_iou": 0.95, "wall_s": 1.0}
-
-
 def test_bare_baselines_flag_runs_every_baseline(tmp_path, monkeypatch):
     seg = load_benchmark("segmentation")
     specs = []
-    _canned(tmp_path, monkeypatch, seg, specs, SMALL)
+    _canned(tmp_path, monkeypatch, seg, specs)
     argv = ["--scenarios", "limestone_blocky", "--seeds", "1", "--n-points", "1000"]
     assert seg.main([*argv, "--baselines", "--out", str(tmp_path / "a.md")]) == 0
     assert [s["method"] for s in specs] == ["jointmap", *seg.BASELINES]
@@ -70,19 +69,19 @@ def test_bare_baselines_flag_runs_every_baseline(tmp_path, monkeypatch):
     specs.clear()
     assert seg.main([*argv, "--out", str(tmp_path / "c.md")]) == 0
     assert [s["method"] for s in specs] == ["jointmap"]
+    specs.clear()  # --full with a bare flag: every baseline too (it ran none)
+    assert seg.main([*argv, "--full", "--baselines", "--out", str(tmp_path / "d.md")]) == 0
+    assert {s["method"] for s in specs} == {"jointmap", *seg.BASELINES}
 
 
 def test_unknown_baseline_is_a_usage_error(tmp_path, monkeypatch, capsys):
     seg = load_benchmark("segmentation")
     specs = []
-    _canned(tmp_path, monkeypatch, seg, specs, SMALL)
+    _canned(tmp_path, monkeypatch, seg, specs)
     argv = ["--scenarios", "limestone_blocky", "--seeds", "1", "--baselines", "ransack"]
-    try:
+    with pytest.raises(SystemExit) as e:
         seg.main([*argv, "--out", str(tmp_path / "a.md")])
-    except SystemExit as e:
-        assert e.code == 2
-    else:
-        raise AssertionError("an unknown baseline must stop the run")
+    assert e.value.code == 2
     err = capsys.readouterr().err
     assert "ransack" in err and "region_growing" in err
     assert specs == []
