@@ -31,7 +31,9 @@ much of the face as on real slopes, plus the four scenarios at 300 k points for 
      **guided, 3D truth boxes** — the truth facets' 3D boxes grown by 0.10 m (the previous
      version of this benchmark); **guided, labels / perturbed, view vote 0.5** — the ROIs
      back-projected with ``roi.min_view_share`` 0.5 (a point stays where at least half of the
-     cameras that see it box it).
+     cameras that see it box it); **guided, labels / perturbed, boxes only** — without the
+     ROI of the points no camera sees (``roi.unseen_roi: false``, the paper's method; the
+     default modes include that ROI, as the workflow does).
 
 Accuracy with :func:`jointmap.evaluate.evaluate_segmentation` (recall, mean IoU, dip and
 dip-direction RMSE, spacing error), and recall over the set facets in the photographs' field
@@ -89,13 +91,15 @@ DEFAULT_SITES = (
 )
 MODES = ("unguided", "labels", "perturbed", "labels_truth", "perturbed_truth",
          "labels_truth_same_cap", "labels_nogrow", "truth3d", "labels_vote",
-         "perturbed_vote")  # fmt: skip
+         "perturbed_vote", "labels_strict", "perturbed_strict")  # fmt: skip
 MODE_NAMES = {
     "unguided": "unguided",
     "labels": "guided, labels",
     "perturbed": "guided, perturbed",
     "labels_vote": "guided, labels, view vote 0.5",
     "perturbed_vote": "guided, perturbed, view vote 0.5",
+    "labels_strict": "guided, labels, boxes only",
+    "perturbed_strict": "guided, perturbed, boxes only",
     "labels_truth": "guided, labels, true cameras",
     "perturbed_truth": "guided, perturbed, true cameras",
     "labels_truth_same_cap": "guided, labels, true cameras, same cap",
@@ -277,7 +281,7 @@ def back_project(site: Site, cams, det: pd.DataFrame, roi_cfg) -> tuple[list, di
     """ROIs (index arrays into ``site.xyz``) from the boxes; roi wall / CPU seconds."""
     from jointmap.roi.backproject import rois_from_boxes
 
-    keys = ("margin_frac", "min_points", "merge_overlap", "min_view_share")
+    keys = ("margin_frac", "min_points", "merge_overlap", "min_view_share", "unseen_roi")
     t0, c0 = time.perf_counter(), time.process_time()
     res = rois_from_boxes(
         site.xyz, cams, det, spacing_m=site.spacing, **{k: roi_cfg[k] for k in keys if k in roi_cfg}
@@ -399,6 +403,8 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
             roi_cfg = img["roi_cfg"]
             if mode.endswith("_vote"):  # a point stays where most views that see it box it
                 roi_cfg = {**roi_cfg, "min_view_share": 0.5}
+            if mode.endswith("_strict"):  # the paper: nothing outside the boxes
+                roi_cfg = {**roi_cfg, "unseen_roi": False}
             rois, t = back_project(site, cm, boxes, roi_cfg)
             row.update(t, n_boxes=len(boxes))
             if not rois:

@@ -389,6 +389,10 @@ properties:
         maximum: 1
         default: 0.0
         description: a point stays in an ROI when this share of the cameras that see it box it (0 = union of the views)
+      unseen_roi:
+        type: boolean
+        default: true
+        description: the points no registered camera sees form one more ROI (false = only the boxes)
   segment:
     type: object
     additionalProperties: false

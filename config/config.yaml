@@ -118,6 +118,10 @@ roi:
                                  #   the cameras (with boxes) that see it put it in a box; 0.5 =
                                  #   majority (tighter ROIs, but a view whose detector missed the
                                  #   joint votes against it); 0: union of the views
+  unseen_roi: true               # the points no registered camera sees form one more ROI
+                                 #   (source_boxes "unseen"), segmented as in an unguided run:
+                                 #   photographs rule discontinuities out only where they looked;
+                                 #   false: segment strictly inside the boxes (the paper)
 
 segment:
   # Point-cloud segmentation (PCA normals -> set detection on the sphere -> connected

@@ -154,3 +154,97 @@ def test_analyse_cli_on_a_segmented_site(tmp_path):
     )  # fmt: skip
     assert "bad.parquet" in _error_line(res)
     assert not (tmp_path / "bad").exists() or not list((tmp_path / "bad").iterdir())
+    # export and report of the same site, as their parsers say
+    res = _cli(
+        "export", "--labels", str(site / "segment" / "labels.laz"), "--planes", str(planes),
+        "--sets", str(out / "sets.parquet"), "--out-dir", str(site / "export"),
+        "--slope-dip-direction", str(row["slope_dip_direction"]),
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in (site / "export").iterdir()) == [
+        "3dec_joints.dat", "dips.csv", "planes.csv", "planes.ply", "udec_joints.dat",
+    ]  # fmt: skip
+    assert len(pd.read_csv(site / "export" / "planes.csv")) == n_planes
+    html = site / "report" / "report.html"
+    res = _cli("report", str(site), "--site", "ex", "--out", str(html))
+    assert res.returncode == 0, res.stderr
+    assert "<html" in html.read_text()[:500].lower() and "ex" in html.read_text()
+
+
+def test_roi_cli_adds_the_unseen_roi_and_config_turns_it_off(tmp_path):
+    """`jointmap roi` on a flat 10 x 2 m grid (5 cm) and one camera 20 m above x = 8 looking
+    down (f 1000 px, 1000 px wide: it sees x >= -2) with one box over x 0-4: ROI 0 is the
+    box's points, 88 x 40 with the config's 5 % margin (x -0.2-4.2), ROI 1 the 60 x 40
+    points at x < -2 that no camera sees; with `roi.unseen_roi: false` in the --configfile
+    only the box's ROI."""
+    from jointmap.io import read_table, write_table
+
+    x, y = np.meshgrid(np.arange(-4.975, 5, 0.05), np.arange(-0.975, 1, 0.05))
+    xyz = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)]) + [500_000, 4_000_000, 100]
+    src = write_cloud(tmp_path / "in.las", xyz)
+    cloud, stats = tmp_path / "cloud.laz", tmp_path / "stats.parquet"
+    res = _cli("ingest", str(src), "--out-cloud", str(cloud), "--out-stats", str(stats))
+    assert res.returncode == 0, res.stderr
+    cams = pd.DataFrame(
+        {
+            "image": ["a.jpg"],
+            "x": [500_008.0],
+            "y": [4_000_000.0],
+            "z": [120.0],
+            "qw": [0.0],
+            "qx": [1.0],
+            "qy": [0.0],
+            "qz": [0.0],  # 180 deg about x: looks down
+            "fx": [1000.0],
+            "fy": [1000.0],
+            "cx": [500.0],
+            "cy": [500.0],
+            "width": [1000],
+            "height": [1000],
+            "registered": [True],
+        }  # fmt: skip
+    )
+    write_table(cams, tmp_path / "cams.parquet", stage="register")
+    det = pd.DataFrame(
+        {
+            "image": ["a.jpg"],
+            "x1": [100.0],
+            "y1": [440.0],
+            "x2": [300.0],
+            "y2": [560.0],
+            "score": [1.0],
+            "class": [0],
+        }  # fmt: skip
+    )
+    write_table(det, tmp_path / "det.parquet", stage="detect")
+    (tmp_path / "strict.yaml").write_text("roi:\n  unseen_roi: false\n")
+    for extra, n_rois in (((), 2), (("--configfile", str(tmp_path / "strict.yaml")), 1)):
+        out = tmp_path / f"rois{n_rois}.parquet"
+        res = _cli(
+            "roi", str(cloud), "--detections", str(tmp_path / "det.parquet"),
+            "--cameras", str(tmp_path / "cams.parquet"), "--stats", str(stats),
+            "--out-rois", str(out), "--out-members", str(tmp_path / f"m{n_rois}.parquet"),
+            *extra,
+        )  # fmt: skip
+        assert res.returncode == 0, res.stderr
+        rois = read_table(out)
+        assert len(rois) == n_rois and rois["n_points"].iloc[0] == 88 * 40
+        if n_rois == 2:
+            assert rois["source_boxes"].iloc[1] == "unseen" and rois["n_points"].iloc[1] == 2400
+    res = _cli(
+        "roi", str(cloud), "--detections", str(tmp_path / "none.parquet"),
+        "--cameras", str(tmp_path / "cams.parquet"), "--stats", str(stats),
+        "--out-rois", str(tmp_path / "r.parquet"), "--out-members", str(tmp_path / "m.parquet"),
+    )  # fmt: skip
+    assert "none.parquet" in _error_line(res)
+
+
+def test_sfm_and_register_cli_bad_input_one_line(tmp_path):
+    """`jointmap sfm` on a folder without photographs and `jointmap register` on a missing
+    sfm/ folder: one line naming the path, exit 2."""
+    (tmp_path / "empty").mkdir()
+    res = _cli("sfm", str(tmp_path / "empty"), "--out-dir", str(tmp_path / "sfm"))
+    assert "empty" in _error_line(res)
+    cloud = write_cloud(tmp_path / "c.las", np.random.default_rng(0).uniform(0, 1, (500, 3)))
+    res = _cli("register", str(tmp_path / "nosfm"), str(cloud), "--out-dir", str(tmp_path / "r"))
+    assert "nosfm" in _error_line(res)

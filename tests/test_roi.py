@@ -210,3 +210,83 @@ def test_view_vote_keeps_the_points_most_views_box():
     np.testing.assert_array_equal(np.sort(third.members["point_id"].unique().astype(np.int64)), got)
     with pytest.raises(ValueError, match="min_view_share"):
         rois_from_boxes(ground, cams, det, spacing_m=0.05, min_view_share=1.5)
+
+
+def test_points_no_camera_sees_form_one_more_roi():
+    """Camera a (boxes) at x = 8 sees x >= -2 of a flat grid x in (-5, 5) (u = 500 + 50 (x -
+    8) >= 0); with ``unseen_roi`` the points x < -2 are one more ROI, last id, no box. A
+    camera b without boxes at x = -13 sees x < -3 (u < 1000): the unseen ROI shrinks to
+    -3 <= x < -2. Without the option, or with fewer unseen points than ``min_points``, there
+    is no such ROI (the latter with a warning)."""
+    from jointmap.roi.backproject import UNSEEN_SOURCE
+
+    ground = _grid(-4.975, 5, -0.975, 1, 0.0, 0.05)  # half-step offset: no point on an edge
+    g = ground - UTM
+    det = pd.DataFrame(
+        {
+            "image": ["a.jpg"],
+            "x1": [100.0],
+            "x2": [300.0],
+            "y1": [440.0],
+            "y2": [560.0],
+            "score": 1.0,
+            "class": 0,
+        }  # fmt: skip
+    )  # x 0-4, y -1.2-1.2: 80 x 40 points
+    cams = {"a.jpg": _camera([8.0, 0, 20])}
+    boxed = np.flatnonzero((g[:, 0] > 0) & (g[:, 0] < 4))
+    for with_b, unseen in ((False, g[:, 0] < -2), (True, (g[:, 0] >= -3) & (g[:, 0] < -2))):
+        cm = {**cams, "b.jpg": _camera([-13.0, 0, 20])} if with_b else cams
+        res = rois_from_boxes(ground, cm, det, spacing_m=0.05, margin_frac=0.0, unseen_roi=True)
+        assert res.rois["roi_id"].tolist() == [0, 1]
+        last = res.rois.iloc[1]
+        assert last["n_boxes"] == 0 and last["source_boxes"] == UNSEEN_SOURCE
+        assert last["n_points"] == unseen.sum() and last["x_max"] < -2 + UTM[0]
+        m = res.members
+        np.testing.assert_array_equal(m.loc[m.roi_id == 0, "point_id"].astype(np.int64), boxed)
+        got = m.loc[m.roi_id == 1, "point_id"].astype(np.int64)
+        np.testing.assert_array_equal(got, np.flatnonzero(unseen))
+    strict = rois_from_boxes(ground, cams, det, spacing_m=0.05, margin_frac=0.0)
+    assert len(strict.rois) == 1
+    few = rois_from_boxes(
+        ground, cams, det, spacing_m=0.05, margin_frac=0.0, unseen_roi=True, min_points=3000
+    )  # the box's 3200 points stay, the 60 x 40 unseen do not
+    assert len(few.rois) == 1 and few.rois["n_boxes"].iloc[0] == 1
+    assert any("seen by no camera" in w for w in few.warnings)
+
+
+def test_guided_segmentation_maps_the_part_no_photograph_saw():
+    """Two joints 8 m apart; the one camera (x = 10, 20 m up: it sees x >= 0) sees and boxes
+    only joint A. Boxes only: one plane, A's orientation. With the unseen points as an
+    ROI: both joints, each at its own orientation (synthetic truth)."""
+    from _synth_planes import rectangle
+
+    from jointmap.segment import SegmentConfig, segment_cloud
+
+    rng = np.random.default_rng(3)
+    a, _ = rectangle(rng, 35.0, 120.0, UTM + [4.0, 0, 0], size=(2.0, 2.0), spacing=0.03)
+    b, _ = rectangle(rng, 60.0, 250.0, UTM + [-4.0, 0, 0], size=(2.0, 2.0), spacing=0.03)
+    xyz = np.concatenate([a, b])
+    cams = {"a.jpg": _camera([10.0, 0, 20])}
+    det = pd.DataFrame(
+        {
+            "image": ["a.jpg"],
+            "x1": [100.0],
+            "x2": [300.0],
+            "y1": [400.0],
+            "y2": [600.0],
+            "score": 1.0,
+            "class": 0,
+        }  # fmt: skip
+    )  # x 2-6, y -2-2
+    found = {}
+    for unseen in (False, True):
+        res = rois_from_boxes(xyz, cams, det, spacing_m=0.03, unseen_roi=unseen)
+        m = res.members
+        rois = [m.loc[m.roi_id == r, "point_id"].to_numpy(np.int64) for r in res.rois["roi_id"]]
+        seg = segment_cloud(xyz, rois=rois, config=SegmentConfig())
+        found[unseen] = sorted(
+            (round(float(r.dip)), round(float(r.dip_direction))) for r in seg.planes.itertuples()
+        )
+    assert found[False] == [(35, 120)]
+    assert found[True] == [(35, 120), (60, 250)]

@@ -235,6 +235,95 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sfm(args: argparse.Namespace) -> int:
+    from jointmap.sfm import sfm_stage
+
+    cfg = {**_load_section(args.configfile, "sfm"), "seed": args.seed}
+    if args.threads is not None:
+        cfg["num_threads"] = args.threads
+    res = sfm_stage(args.images, args.out_dir, config=cfg)
+    m = res.metrics
+    print(f"{m.get('registered')}/{m.get('n_images')} images registered, "
+          f"{m.get('n_points')} points -> {args.out_dir}")  # fmt: skip
+    return 0
+
+
+def _cmd_register(args: argparse.Namespace) -> int:
+    from jointmap.register import register_stage
+
+    m = register_stage(
+        args.sfm_dir,
+        args.cloud,
+        args.out_dir,
+        poses_csv=args.poses,
+        image_dir=args.images,
+        truth_cameras=args.truth_cameras,
+        config={**_load_section(args.configfile, "register"), "seed": args.seed},
+    )
+    keys = (
+        "method",
+        "point_to_plane_rmse_m",
+        "share_below_half_spacing",
+        "centre_rmse_m",
+        "degraded",
+    )
+    print(json.dumps({k: _jsonable(m.get(k)) for k in keys if k in m}, indent=2))
+    return 0
+
+
+def _cmd_roi(args: argparse.Namespace) -> int:
+    from jointmap.roi.stage import roi_stage
+
+    res = roi_stage(
+        args.cloud,
+        args.detections,
+        args.cameras,
+        args.stats,
+        args.out_rois,
+        args.out_members,
+        config=_load_section(args.configfile, "roi"),
+    )
+    print(f"{len(res.rois)} ROIs, {len(res.members)} member points -> {args.out_rois}")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from jointmap.export.stage import export_stage
+
+    cfg = _load_section(args.configfile, "export")
+    out = Path(args.out_dir)
+    export_stage(
+        args.labels,
+        args.planes,
+        args.sets,
+        out_planes_csv=out / "planes.csv",
+        out_dips_csv=out / "dips.csv",
+        out_3dec=out / "3dec_joints.dat",
+        out_udec=out / "udec_joints.dat",
+        out_ply=out / "planes.ply",
+        slope_dip_direction=args.slope_dip_direction,
+        udec_section_azimuth_deg=cfg.pop("udec_section_azimuth_deg"),
+        per_plane_3dec=cfg.pop("per_plane_3dec"),
+        config=cfg,
+    )
+    print(f"outputs in {out}")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from jointmap.report import report_stage
+
+    info = {"site": args.site}
+    for key in ("slope_dip", "slope_dip_direction", "friction_angle"):
+        if getattr(args, key) is not None:
+            info[key] = getattr(args, key)
+    out = report_stage(
+        args.site, args.results, args.out, benchmarks_dir=args.benchmarks, site_info=info
+    )
+    print(f"report -> {out}")
+    return 0
+
+
 def _cmd_check_config(args: argparse.Namespace) -> int:
     from jointmap.config import check_site_set_windows, load_config, load_sites
 
@@ -471,6 +560,54 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--threads", type=_positive_int, help="torch intra-op threads")
     q.add_argument("--configfile", help="config.yaml whose `detect` section to use")
     q.set_defaults(func=_cmd_detect)
+
+    q = sub.add_parser("sfm", help="images -> sfm/ (COLMAP model, cameras, images, sparse.laz)")
+    q.add_argument("images", help="folder of photographs")
+    q.add_argument("--out-dir", required=True, help="sfm/ output folder")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--threads", type=_positive_int, help="COLMAP threads (default: config)")
+    q.add_argument("--configfile", help="config.yaml whose `sfm` section to use")
+    q.set_defaults(func=_cmd_sfm)
+
+    q = sub.add_parser("register", help="sfm/ + cloud.laz -> register/ (SfM model in TLS frame)")
+    q.add_argument("sfm_dir", help="sfm/ folder from `jointmap sfm`")
+    q.add_argument("cloud", help="ingested cloud (cloud.laz)")
+    q.add_argument("--out-dir", required=True, help="register/ output folder")
+    q.add_argument("--poses", help="CSV image,x,y,z of camera centres (cloud CRS)")
+    q.add_argument("--images", help="folder of the photographs (EXIF GPS without --poses)")
+    q.add_argument("--truth-cameras", help="truth cameras.csv (checkpoint error)")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--configfile", help="config.yaml whose `register` section to use")
+    q.set_defaults(func=_cmd_register)
+
+    q = sub.add_parser("roi", help="detections + world cameras -> roi/rois + roi/members")
+    q.add_argument("cloud", help="ingested cloud (cloud.laz)")
+    q.add_argument("--detections", required=True, help="detect/detections.parquet")
+    q.add_argument("--cameras", required=True, help="register/cameras_world.parquet")
+    q.add_argument("--stats", required=True, help="cloud_stats.parquet from `jointmap ingest`")
+    q.add_argument("--out-rois", required=True)
+    q.add_argument("--out-members", required=True)
+    q.add_argument("--configfile", help="config.yaml whose `roi` section to use")
+    q.set_defaults(func=_cmd_roi)
+
+    q = sub.add_parser("export", help="labels + planes + sets -> CSV, Dips, 3DEC, UDEC, PLY")
+    q.add_argument("--labels", required=True, help="segment/labels.laz")
+    q.add_argument("--planes", required=True, help="segment/planes.parquet")
+    q.add_argument("--sets", required=True, help="analyse/sets.parquet")
+    q.add_argument("--out-dir", required=True, help="folder for the export/ outputs")
+    q.add_argument("--slope-dip-direction", type=float, help="UDEC section azimuth fallback")
+    q.add_argument("--configfile", help="config.yaml whose `export` section to use")
+    q.set_defaults(func=_cmd_export)
+
+    q = sub.add_parser("report", help="a site's results/ folder -> self-contained report.html")
+    q.add_argument("results", help="results/<site> folder")
+    q.add_argument("--site", required=True, help="site name (page title)")
+    q.add_argument("--out", required=True, help="report.html")
+    q.add_argument("--benchmarks", help="benchmarks/<site> folder (stage timings)")
+    q.add_argument("--slope-dip", type=float)
+    q.add_argument("--slope-dip-direction", type=float)
+    q.add_argument("--friction-angle", type=float)
+    q.set_defaults(func=_cmd_report)
 
     q = sub.add_parser("check-config", help="validate config.yaml and the site table")
     q.add_argument("--configfile", default=str(REPO_ROOT / "config" / "config.yaml"))

@@ -7,6 +7,12 @@ ROI; candidates of one discontinuity seen in several images (point-set IoU at le
 candidate only when at least that share of the cameras that see it (among the cameras with
 boxes) put it inside one of their boxes: a box is a rectangle around an irregular exposure,
 and its corners take in other ground (soil, broken rock) that other viewpoints box out.
+
+A photograph can rule a discontinuity out only where it looked: optionally
+(``unseen_roi``) the points that no registered camera sees (outside every frame, or
+hidden behind other rock in every view) form one more ROI, ``source_boxes`` = ``unseen``,
+so that the segmentation maps them as an unguided run would, instead of dropping the part
+of the scan the flight did not cover.
 """
 
 from __future__ import annotations
@@ -24,7 +30,10 @@ from jointmap.roi.project import BlockGrid, Camera, project_points, visible_mask
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["RoiResult", "rois_from_boxes"]
+__all__ = ["RoiResult", "rois_from_boxes", "UNSEEN_SOURCE"]
+
+#: ``source_boxes`` of the ROI of the points no registered camera sees (``unseen_roi``).
+UNSEEN_SOURCE = "unseen"
 
 #: Visible points are binned on tiles of this many pixels to find each box's points.
 TILE_PX = 32
@@ -104,6 +113,7 @@ def rois_from_boxes(
     point_ids: np.ndarray | None = None,
     cull: bool = True,
     min_view_share: float = 0.0,
+    unseen_roi: bool = False,
 ) -> RoiResult:
     """Back-project detection boxes into the cloud and merge them into ROIs.
 
@@ -136,6 +146,11 @@ def rois_from_boxes(
         it inside a box (margin included); 0.5 is a majority vote. With a detector that
         misses many boxes, views that missed a joint vote against its points, so keep it at
         0 unless the boxes are reliable.
+    unseen_roi : bool
+        Add one ROI (last ``roi_id``, ``n_boxes`` 0, ``source_boxes`` :data:`UNSEEN_SOURCE`)
+        of the points that no camera of ``cameras`` sees (z-buffer visibility, boxes or
+        not), when it has at least ``min_points`` points: no photograph looked there, so
+        nothing says there is no discontinuity.
     """
     if not 0.0 <= min_view_share <= 1.0:
         raise ValueError(f"min_view_share must be within 0-1, got {min_view_share}")
@@ -151,6 +166,7 @@ def rois_from_boxes(
     cand_boxes: list[str] = []
     grid = BlockGrid(xyz) if cull and len(detections) else None
     vote = min_view_share > 0
+    seen = np.zeros(len(xyz), bool) if unseen_roi else None
     if vote:
         n_vis = np.zeros(len(xyz), np.int16)  # cameras (with boxes) that see each point
         n_in = np.zeros(len(xyz), np.int16)  # ... that put it inside one of their boxes
@@ -164,6 +180,8 @@ def rois_from_boxes(
         uv, depth = project_points(cam, xs)
         vis = visible_mask(cam, xs, spacing_m=spacing_m, uv=uv, depth=depth)
         vidx = sub[vis]
+        if seen is not None:
+            seen[vidx] = True
         u, v = uv[vis, 0], uv[vis, 1]
         tiles = _TileIndex(u, v, cam.width, cam.height)
         if vote:
@@ -187,6 +205,12 @@ def rois_from_boxes(
             cand_boxes.append(label)
         if vote and boxed:
             n_in[np.unique(np.concatenate(boxed))] += 1  # once per camera, however many boxes
+    if seen is not None:  # the cameras without boxes saw their view too
+        for image in sorted(set(cameras) - set(detections["image"])):
+            cam = cameras[image]
+            sub = grid.candidates(cam) if grid is not None else np.arange(len(xyz))
+            uv, depth = project_points(cam, xyz[sub])
+            seen[sub[visible_mask(cam, xyz[sub], spacing_m=spacing_m, uv=uv, depth=depth)]] = True
     if vote and cand_points:
         ok = n_in >= min_view_share * n_vis - 1e-9
         before = sum(len(c) for c in cand_points)
@@ -257,6 +281,32 @@ def rois_from_boxes(
         )
         mem_roi.append(np.full(len(members), r, dtype=np.int32))
         mem_pid.append(np.asarray(point_ids)[members].astype(np.uint64))
+    if seen is not None:
+        members = np.flatnonzero(~seen)
+        if len(members) >= min_points:
+            lo, hi = xyz[members].min(axis=0), xyz[members].max(axis=0)
+            roi_rows.append(
+                {
+                    "roi_id": n_roi,
+                    "n_points": len(members),
+                    "n_boxes": 0,
+                    "source_boxes": UNSEEN_SOURCE,
+                    **{f"{a}_min": lo[i] for i, a in enumerate("xyz")},
+                    **{f"{a}_max": hi[i] for i, a in enumerate("xyz")},
+                }
+            )
+            mem_roi.append(np.full(len(members), n_roi, dtype=np.int32))
+            mem_pid.append(np.asarray(point_ids)[members].astype(np.uint64))
+            logger.info(
+                "roi: %d points (%.1f %%) seen by no camera: ROI %d (unseen)",
+                len(members),
+                100.0 * len(members) / max(1, len(xyz)),
+                n_roi,
+            )
+        elif len(members):
+            msg = f"{len(members)} points seen by no camera: fewer than min_points, no ROI"
+            logger.warning("roi: %s", msg)
+            warnings.append(msg)
     rois = pd.DataFrame(roi_rows).astype(ROI_COLUMNS)
     members_df = pd.DataFrame(
         {"roi_id": np.concatenate(mem_roi), "point_id": np.concatenate(mem_pid)}

@@ -86,6 +86,7 @@ def roi_stage(
         "min_points": 50,
         "merge_overlap": 0.5,
         "min_view_share": 0.0,
+        "unseen_roi": True,
         **dict(config or {}),
     }
     try:
