@@ -109,6 +109,33 @@ def site_dir(scenario: str, n_points: int, seed: int) -> Path:
     return d
 
 
+# ------------------------------------------------------------------- scanner artefacts
+def quantize(xyz: np.ndarray, step_m: float) -> np.ndarray:
+    """Coordinates rounded to a grid of ``step_m`` (a LAS file written with that scale:
+    0.01 m is common), on the absolute (UTM) values as the file stores them."""
+    return np.round(np.asarray(xyz, float) / step_m) * step_m
+
+
+def second_scan_misregistered(
+    xyz: np.ndarray, shift_m: float, turn_deg: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every point drawn with probability 1/2 (a second, interleaved scan of the same face)
+    moved by a rigid misregistration: turned ``turn_deg`` about a random axis through the
+    cloud's centroid, then shifted ``shift_m`` along a random direction, so every surface
+    is doubled. Returns (moved cloud, mask of the moved points)."""
+    xyz = np.asarray(xyz, float)
+    moved = rng.uniform(size=len(xyz)) < 0.5
+    v, ax = rng.normal(size=3), rng.normal(size=3)
+    v, ax = v / np.linalg.norm(v), ax / np.linalg.norm(ax)
+    k = np.array([[0, -ax[2], ax[1]], [ax[2], 0, -ax[0]], [-ax[1], ax[0], 0]])
+    a = np.radians(turn_deg)
+    rot = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k)  # Rodrigues
+    c = xyz.mean(axis=0)
+    out = xyz.copy()
+    out[moved] = (xyz[moved] - c) @ rot.T + c + shift_m * v
+    return out, moved
+
+
 # ---------------------------------------------------------------------------- one run
 def _axial_dd_rmse(tf, pp) -> float:
     """Dip-direction RMSE where a near-vertical plane whose upward normal flipped across
@@ -167,6 +194,10 @@ def run_one(spec: dict) -> dict:
         truth_facet = truth_facet[sel]
     if spec.get("noise_mm", 0.0) > 0:
         xyz = xyz + rng.normal(0.0, spec["noise_mm"] * 1e-3, xyz.shape)
+    if spec.get("quantize_mm", 0.0) > 0:
+        xyz = quantize(xyz, spec["quantize_mm"] * 1e-3)
+    if spec.get("misregister_mm", 0.0) > 0:
+        xyz, _ = second_scan_misregistered(xyz, spec["misregister_mm"] * 1e-3, 0.02, rng)
     keep = ~flag_outliers(xyz)
     t0 = time.perf_counter()
     # rng_offset: the same site segmented with another RANSAC seed (--rng-offsets)
@@ -668,6 +699,8 @@ def main(argv=None) -> int:
             ("50 % density", {"thin": 0.5}),
             ("25 % density", {"thin": 0.25}),
             ("2x noise", {"noise_mm": float(np.sqrt(3.0) * s0)}),
+            ("1 cm quantization", {"quantize_mm": 10.0}),
+            ("second scan 10 mm off", {"misregister_mm": 10.0}),
         ):
             m = run_sub({"site": str(d), "method": "jointmap", "seed": seed, **extra, **ours})
             rr.append((f"{sc} s{seed} {label}", "jointmap", m))
@@ -675,7 +708,12 @@ def main(argv=None) -> int:
             "## Robustness",
             "",
             f"2x noise: isotropic Gaussian of {np.sqrt(3) * s0:.1f} mm per axis added, so the "
-            f"noise along a surface normal goes from ~{s0:.1f} mm to ~{2 * s0:.1f} mm.",
+            f"noise along a surface normal goes from ~{s0:.1f} mm to ~{2 * s0:.1f} mm. "
+            "1 cm quantization: coordinates rounded to 10 mm, as in a LAS file of scale "
+            "0.01 (`quantize`). Second scan 10 mm off: a random half of the points moved "
+            "by a rigid misregistration of 10 mm and 0.02° (`second_scan_misregistered`): "
+            "every surface doubled, as where two stations were merged without "
+            "fine registration.",
             "",
             acc_table(rr),
             "",

@@ -49,11 +49,34 @@ def test_scaling_and_robustness_runs_carry_the_segment_override(tmp_path, monkey
     md = out.read_text()
     assert "## Robustness" in md and "## Scaling (ours)" in md
     assert "| 2,000 |" in md  # the scaling row of the requested size
-    # 1 per-site run + 4 robustness variants + 1 scaling size, all ours, all overridden
-    assert len(specs) == 6
+    # 1 per-site run + 6 robustness variants + 1 scaling size, all ours, all overridden
+    assert len(specs) == 8
     assert all(s["method"] == "jointmap" for s in specs)
     assert all(s.get("segment") == {"min_plane_points": 300} for s in specs)
-    assert sorted(s.get("thin", 1.0) for s in specs) == [0.25, 0.5, 1.0, 1.0, 1.0, 1.0]
+    assert sorted(s.get("thin", 1.0) for s in specs) == [0.25, 0.5] + [1.0] * 6
+    assert sum(s.get("quantize_mm", 0) == 10 for s in specs) == 1
+    assert sum(s.get("misregister_mm", 0) == 10 for s in specs) == 1
+
+
+def test_scanner_artefacts_hand_values():
+    """Quantization to 1 cm of UTM values; the misregistered second scan moves about half
+    the points by the rigid transform (10 mm at the centroid, the turn adds 0.02 deg x the
+    distance from it) and leaves the others exactly where they were."""
+    import numpy as np
+
+    seg = load_benchmark("segmentation")
+    q = seg.quantize(np.array([[500000.01234, 4000000.0049, 300.0151]]), 0.01)
+    np.testing.assert_allclose(q, [[500000.01, 4000000.0, 300.02]], atol=1e-9)
+    rng = np.random.default_rng(0)
+    xyz = np.array([500000.0, 4000000.0, 300.0]) + rng.uniform(-5, 5, (20000, 3))
+    out, moved = seg.second_scan_misregistered(xyz, 0.01, 0.02, np.random.default_rng(1))
+    assert 0.48 < moved.mean() < 0.52
+    np.testing.assert_array_equal(out[~moved], xyz[~moved])
+    d = np.linalg.norm(out[moved] - xyz[moved], axis=1)
+    r = np.linalg.norm(xyz[moved] - xyz.mean(axis=0), axis=1)
+    assert np.all(np.abs(d - 0.01) <= np.radians(0.02) * r + 1e-9)
+    near = r < 0.5
+    np.testing.assert_allclose(d[near], 0.01, atol=np.radians(0.02) * 0.5 + 1e-9)
 
 
 def test_bare_baselines_flag_runs_every_baseline(tmp_path, monkeypatch):

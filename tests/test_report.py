@@ -199,14 +199,26 @@ def test_optional_results_shown(site, tmp_path):
     (res / "evaluate" / "metrics.json").write_text(json.dumps({"segmentation": {"iou": 0.871}}))
     det = pd.DataFrame({"image": ["a.jpg", "a.jpg", "b.jpg"], "score": [0.9, 0.7, 0.8]})
     write_table(det, res / "detect" / "detections.parquet", stage="detect")
+    rois = pd.DataFrame(
+        {
+            "roi_id": [0, 1, 2],
+            "n_points": [500, 700, 1234],
+            "n_boxes": [1, 2, 0],
+            "source_boxes": ["a.jpg:1,1,9,9", "a.jpg:2,2,8,8;b.jpg:1,1,5,5", "unseen"],
+        }  # fmt: skip
+    )
+    (res / "roi").mkdir(exist_ok=True)
+    write_table(rois, res / "roi" / "rois.parquet", stage="roi")
     try:
         text = report_stage(SITE, res, tmp_path / "r.html", benchmarks_dir=bench).read_text()
     finally:
-        for p in ("register/metrics.json", "evaluate/metrics.json", "detect/detections.parquet"):
+        for p in ("register/metrics.json", "evaluate/metrics.json", "detect/detections.parquet",
+                  "roi/rois.parquet"):  # fmt: skip
             (res / p).unlink()
     assert "0.0123" in text and "segmentation.iou" in text and "0.871" in text
     det_sec = re.search(r'<section id="detect">.*?</section>', text, re.S).group(0)
     assert "3 detections" in det_sec and "not run" not in det_sec
+    assert "2 ROIs from boxes + 1,234 points no camera saw" in text  # the stages table
 
 
 def test_provenance_flags_stale_input(site, tmp_path):

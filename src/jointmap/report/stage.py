@@ -324,7 +324,15 @@ def _stage_summary(stage: str, s: _Site) -> str:
             return f"{len(t)} detections" if t is not None else ""
         elif stage == "roi":
             t = s.table("roi/rois.parquet")
-            return f"{len(t)} ROIs" if t is not None else ""
+            if t is None:
+                return ""
+            from jointmap.roi.backproject import UNSEEN_SOURCE
+
+            unseen = t[t["source_boxes"] == UNSEEN_SOURCE] if "source_boxes" in t else t[:0]
+            if len(unseen):
+                n = int(unseen["n_points"].sum())
+                return f"{len(t) - len(unseen)} ROIs from boxes + {n:,} points no camera saw"
+            return f"{len(t)} ROIs"
         elif stage == "segment":
             t = s.table("segment/planes.parquet")
             return f"{len(t)} planes" if t is not None else ""
