@@ -239,12 +239,23 @@ def test_roi_cli_adds_the_unseen_roi_and_config_turns_it_off(tmp_path):
     assert "none.parquet" in _error_line(res)
 
 
-def test_sfm_and_register_cli_bad_input_one_line(tmp_path):
-    """`jointmap sfm` on a folder without photographs and `jointmap register` on a missing
-    sfm/ folder: one line naming the path, exit 2."""
+def test_imagery_export_report_cli_bad_input_one_line(tmp_path):
+    """`jointmap sfm` on a folder without photographs, `register` on a missing sfm/ folder,
+    `report` on a missing results folder, `export` of a missing planes table: one line
+    naming the path, exit 2."""
     (tmp_path / "empty").mkdir()
     res = _cli("sfm", str(tmp_path / "empty"), "--out-dir", str(tmp_path / "sfm"))
     assert "empty" in _error_line(res)
     cloud = write_cloud(tmp_path / "c.las", np.random.default_rng(0).uniform(0, 1, (500, 3)))
     res = _cli("register", str(tmp_path / "nosfm"), str(cloud), "--out-dir", str(tmp_path / "r"))
     assert "nosfm" in _error_line(res)
+    res = _cli(
+        "report", str(tmp_path / "noresults"), "--site", "x", "--out", str(tmp_path / "r.html")
+    )
+    assert "noresults" in _error_line(res) and not (tmp_path / "r.html").exists()
+    res = _cli(
+        "export", "--labels", str(tmp_path / "l.laz"), "--planes", str(tmp_path / "p.parquet"),
+        "--sets", str(tmp_path / "s.parquet"), "--out-dir", str(tmp_path / "e"),
+        "--slope-dip-direction", "120",
+    )  # fmt: skip
+    assert "p.parquet" in _error_line(res)

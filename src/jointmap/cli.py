@@ -311,8 +311,11 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    from jointmap.errors import InputError
     from jointmap.report import report_stage
 
+    if not Path(args.results).is_dir():
+        raise InputError(f"{args.results}: results folder does not exist")
     info = {"site": args.site}
     for key in ("slope_dip", "slope_dip_direction", "friction_angle"):
         if getattr(args, key) is not None:
@@ -595,7 +598,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--planes", required=True, help="segment/planes.parquet")
     q.add_argument("--sets", required=True, help="analyse/sets.parquet")
     q.add_argument("--out-dir", required=True, help="folder for the export/ outputs")
-    q.add_argument("--slope-dip-direction", type=float, help="UDEC section azimuth fallback")
+    q.add_argument(
+        "--slope-dip-direction",
+        type=float,
+        required=True,
+        help="slope face dip direction (deg): the UDEC section azimuth unless the config sets one",
+    )
     q.add_argument("--configfile", help="config.yaml whose `export` section to use")
     q.set_defaults(func=_cmd_export)
 
