@@ -14,6 +14,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from jointmap.params.orientation import orient_upward
+from jointmap.segment.keys import unique_inverse_counts
 
 __all__ = [
     "LocalGeometry",
@@ -67,7 +68,7 @@ def median_spacing_m(
         cell = max(float(np.ptp(xyz, axis=0).max()) / 128.0, 1e-9)
         ijk = np.floor((xyz - lo) / cell).astype(np.int64)
         key = (ijk[:, 0] * 129 + ijk[:, 1]) * 129 + ijk[:, 2]
-        ukey, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        ukey, inv, cnt = unique_inverse_counts(key)
         order = rng.permutation(len(ukey))
         take = order[: np.searchsorted(np.cumsum(cnt[order]), max_points) + 1]
         sel = np.zeros(len(ukey), dtype=bool)
@@ -112,6 +113,8 @@ def voxel_downsample(xyz: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.nd
     ijk = np.floor((xyz - lo) / voxel_m).astype(np.int64)
     dims = ijk.max(axis=0) + 1
     key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    # a sort, not a hash: at the unenlarged voxel most keys are distinct, where the
+    # sort is faster (spatially ordered input); see jointmap.segment.keys
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
     cen = np.empty((len(counts), 3))

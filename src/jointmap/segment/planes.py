@@ -16,6 +16,7 @@ from scipy.spatial import cKDTree
 
 from jointmap.params.orientation import orient_upward
 from jointmap.params.roughness import local_rms_m
+from jointmap.segment.keys import unique_inverse_counts
 from jointmap.segment.normals import voxel_downsample
 
 __all__ = [
@@ -503,8 +504,7 @@ def drop_stray_parts(
         logger.warning("drop_stray_parts: grid too large for int64 keys; skipped")
         return lab
     key = ((lab[on] * dims[0] + ijk[:, 0]) * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    cells, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
+    cells, inv, cnt = unique_inverse_counts(key)
     rows, cols = [], []
     # the 13 "forward" neighbours of the 26 (the linear offset is positive); padding of
     # one cell on every side keeps neighbours inside the plane's own block of keys
@@ -838,8 +838,7 @@ def relief_terms(xyz_m: np.ndarray, label: np.ndarray, n_labels: int, *, cell_m:
         iu -= iu.min()
         iv -= iv.min()
     nu, nv = (int(iu.max()) + 1, int(iv.max()) + 1) if len(idx) else (1, 1)
-    _, cell, m = np.unique((lab * nu + iu) * nv + iv, return_inverse=True, return_counts=True)
-    cell = cell.ravel()
+    _, cell, m = unique_inverse_counts((lab * nu + iu) * nv + iv)
     mean = np.bincount(cell, res) / m
     mc = m[cell].astype(np.float64)
     ok = mc >= 2
@@ -1026,7 +1025,7 @@ def split_at_barriers(
     sel = np.flatnonzero(lab >= 0)
     # parts per plane: (plane, component) pairs, sizes
     key = lab[sel] * (comp.max() + 1) + comp[sel]
-    uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    uk, inv, cnt = unique_inverse_counts(key)
     pl = uk // (comp.max() + 1)
     new, parent = _new_part_ids(pl, cnt, n_planes, min_size)
     moved = new[inv] >= 0
