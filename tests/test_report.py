@@ -208,7 +208,8 @@ def test_optional_results_shown(site, tmp_path):
         }  # fmt: skip
     )
     (res / "roi").mkdir(exist_ok=True)
-    write_table(rois, res / "roi" / "rois.parquet", stage="roi")
+    cov = {"n_points": 10000, "n_boxed": 1200, "n_seen": 8000, "boxed_share_of_seen": 0.15}
+    write_table(rois, res / "roi" / "rois.parquet", stage="roi", extra={"coverage": cov})
     try:
         text = report_stage(SITE, res, tmp_path / "r.html", benchmarks_dir=bench).read_text()
     finally:
@@ -218,7 +219,8 @@ def test_optional_results_shown(site, tmp_path):
     assert "0.0123" in text and "segmentation.iou" in text and "0.871" in text
     det_sec = re.search(r'<section id="detect">.*?</section>', text, re.S).group(0)
     assert "3 detections" in det_sec and "not run" not in det_sec
-    assert "2 ROIs from boxes + 1,234 points no camera saw" in text  # the stages table
+    # the stages table
+    assert "2 ROIs from boxes + 1,234 points no camera saw (the boxes hold 15 % of what" in text
 
 
 def test_provenance_flags_stale_input(site, tmp_path):

@@ -246,8 +246,14 @@ def test_points_no_camera_sees_form_one_more_roi():
         np.testing.assert_array_equal(m.loc[m.roi_id == 0, "point_id"].astype(np.int64), boxed)
         got = m.loc[m.roi_id == 1, "point_id"].astype(np.int64)
         np.testing.assert_array_equal(got, np.flatnonzero(unseen))
+        cov = res.coverage  # 8000 points, 3200 boxed; seen: all but the unseen ones
+        assert cov["n_points"] == 8000 and cov["n_boxed"] == 3200
+        assert cov["n_seen"] == 8000 - unseen.sum()
+        assert cov["boxed_share_of_seen"] == pytest.approx(3200 / (8000 - unseen.sum()))
     strict = rois_from_boxes(ground, cams, det, spacing_m=0.05, margin_frac=0.0)
     assert len(strict.rois) == 1
+    assert strict.coverage["boxed_share"] == pytest.approx(0.4)
+    assert "seen_share" not in strict.coverage  # cameras without boxes were not projected
     few = rois_from_boxes(
         ground, cams, det, spacing_m=0.05, margin_frac=0.0, unseen_roi=True, min_points=3000
     )  # the box's 3200 points stay, the 60 x 40 unseen do not

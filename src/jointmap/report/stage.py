@@ -329,10 +329,18 @@ def _stage_summary(stage: str, s: _Site) -> str:
             from jointmap.roi.backproject import UNSEEN_SOURCE
 
             unseen = t[t["source_boxes"] == UNSEEN_SOURCE] if "source_boxes" in t else t[:0]
+            text = f"{len(t)} ROIs"
             if len(unseen):
                 n = int(unseen["n_points"].sum())
-                return f"{len(t) - len(unseen)} ROIs from boxes + {n:,} points no camera saw"
-            return f"{len(t)} ROIs"
+                text = f"{len(t) - len(unseen)} ROIs from boxes + {n:,} points no camera saw"
+            try:
+                cov = read_provenance(s.path("roi/rois.parquet")).get("coverage") or {}
+            except Exception:  # a table without provenance: the counts above stand
+                cov = {}
+            share = cov.get("boxed_share_of_seen")
+            if isinstance(share, int | float) and share == share:
+                text += f" (the boxes hold {100 * share:.0f} % of what the cameras see)"
+            return text
         elif stage == "segment":
             t = s.table("segment/planes.parquet")
             return f"{len(t)} planes" if t is not None else ""

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -59,6 +59,8 @@ class RoiResult:
     rois: pd.DataFrame
     members: pd.DataFrame
     warnings: list[str]
+    #: how much of the cloud the cameras see and the boxes hold (:func:`_coverage`)
+    coverage: dict = field(default_factory=dict)
 
 
 def _empty() -> RoiResult:
@@ -166,7 +168,7 @@ def rois_from_boxes(
     cand_boxes: list[str] = []
     grid = BlockGrid(xyz) if cull and len(detections) else None
     vote = min_view_share > 0
-    seen = np.zeros(len(xyz), bool) if unseen_roi else None
+    seen = np.zeros(len(xyz), bool)  # seen by some registered camera (z-buffer)
     if vote:
         n_vis = np.zeros(len(xyz), np.int16)  # cameras (with boxes) that see each point
         n_in = np.zeros(len(xyz), np.int16)  # ... that put it inside one of their boxes
@@ -180,8 +182,7 @@ def rois_from_boxes(
         uv, depth = project_points(cam, xs)
         vis = visible_mask(cam, xs, spacing_m=spacing_m, uv=uv, depth=depth)
         vidx = sub[vis]
-        if seen is not None:
-            seen[vidx] = True
+        seen[vidx] = True
         u, v = uv[vis, 0], uv[vis, 1]
         tiles = _TileIndex(u, v, cam.width, cam.height)
         if vote:
@@ -205,7 +206,7 @@ def rois_from_boxes(
             cand_boxes.append(label)
         if vote and boxed:
             n_in[np.unique(np.concatenate(boxed))] += 1  # once per camera, however many boxes
-    if seen is not None:  # the cameras without boxes saw their view too
+    if unseen_roi:  # the cameras without boxes saw their view too
         for image in sorted(set(cameras) - set(detections["image"])):
             cam = cameras[image]
             sub = grid.candidates(cam) if grid is not None else np.arange(len(xyz))
@@ -232,9 +233,13 @@ def rois_from_boxes(
         )
     for w in warnings:
         logger.warning("roi: %s", w)
+    boxed = np.zeros(len(xyz), bool)
+    for c in cand_points:
+        boxed[c] = True
+    coverage = _coverage(len(xyz), seen if unseen_roi else None, int(boxed.sum()))
     if not cand_points:
         res = _empty()
-        return RoiResult(res.rois, res.members, warnings + ["no ROI with enough points"])
+        return RoiResult(res.rois, res.members, warnings + ["no ROI with enough points"], coverage)
 
     # candidate x point incidence; C = A A^T holds the pairwise intersections
     rows = np.repeat(np.arange(len(cand_points)), [len(c) for c in cand_points])
@@ -281,7 +286,7 @@ def rois_from_boxes(
         )
         mem_roi.append(np.full(len(members), r, dtype=np.int32))
         mem_pid.append(np.asarray(point_ids)[members].astype(np.uint64))
-    if seen is not None:
+    if unseen_roi:
         members = np.flatnonzero(~seen)
         if len(members) >= min_points:
             lo, hi = xyz[members].min(axis=0), xyz[members].max(axis=0)
@@ -318,4 +323,22 @@ def rois_from_boxes(
         n_roi,
         len(members_df),
     )
-    return RoiResult(rois, members_df, warnings)
+    return RoiResult(rois, members_df, warnings, coverage)
+
+
+def _coverage(n_points: int, seen: np.ndarray | None, n_boxed: int) -> dict:
+    """Shares of the cloud in the boxes and, where every registered camera was projected
+    (``seen`` given), seen by some camera; logged, and written by the roi stage."""
+    cov = {"n_points": int(n_points), "n_boxed": n_boxed}
+    cov["boxed_share"] = n_boxed / n_points if n_points else float("nan")
+    msg = f"roi: the boxes hold {100 * cov['boxed_share']:.1f} % of the cloud"
+    if seen is not None:
+        n_seen = int(seen.sum())
+        cov.update(n_seen=n_seen, seen_share=n_seen / n_points if n_points else float("nan"))
+        cov["boxed_share_of_seen"] = n_boxed / n_seen if n_seen else float("nan")
+        msg += (
+            f"; the cameras see {100 * cov['seen_share']:.1f} % of it, and the boxes hold "
+            f"{100 * cov['boxed_share_of_seen']:.1f} % of what they see"
+        )
+    logger.info(msg)
+    return cov

@@ -118,7 +118,12 @@ def roi_stage(
         reason = f"{detections_path}: none of the {len(det)} boxes gave an ROI"
         return _fallback(out_rois, out_members, cfg, [detections_path, cameras_path], reason, t0)
     inputs = [cloud_path, detections_path, cameras_path]
-    extra = {"warnings": res.warnings[:200], "n_warnings": len(res.warnings), "fallback": ""}
+    extra = {
+        "warnings": res.warnings[:200],
+        "n_warnings": len(res.warnings),
+        "fallback": "",
+        "coverage": res.coverage,
+    }
     wall = time.perf_counter() - t0
     write_table(
         res.rois, out_rois, stage="roi", config=cfg, inputs=inputs, wall_time_s=wall, extra=extra
