@@ -11,7 +11,7 @@ from conftest import run_snakemake, site_row
 from test_sfm import sfm_site
 
 from jointmap.cli import write_site_table
-from jointmap.io import read_cloud
+from jointmap.io import read_cloud, read_provenance
 
 
 def test_labels_mode_pipeline(tmp_path_factory):
@@ -37,6 +37,15 @@ def test_labels_mode_pipeline(tmp_path_factory):
     rois = pd.read_parquet(out / "roi" / "rois.parquet")
     members = pd.read_parquet(out / "roi" / "members.parquet")
     assert len(rois) > 5 and len(members) > 0
+    # the points no registered camera sees are the last ROI (roi.unseen_roi, default on):
+    # no box holds them, since every box point is visible to its camera
+    last = rois.iloc[-1]
+    assert last["source_boxes"] == "unseen" and last["n_boxes"] == 0
+    unseen = members.loc[members["roi_id"] == last["roi_id"], "point_id"]
+    boxed = members.loc[members["roi_id"] != last["roi_id"], "point_id"]
+    assert len(unseen) == last["n_points"] and not set(unseen) & set(boxed)
+    cov = read_provenance(out / "roi" / "rois.parquet")["coverage"]
+    assert cov["n_seen"] + len(unseen) == cov["n_points"] and cov["n_boxed"] <= cov["n_seen"]
     labels = read_cloud(out / "segment" / "labels.laz")
     inside = np.zeros(len(labels.xyz), bool)
     inside[members["point_id"].to_numpy(np.int64)] = True
