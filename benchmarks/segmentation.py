@@ -125,11 +125,11 @@ def second_scan_misregistered(
     is doubled. Returns (moved cloud, mask of the moved points)."""
     xyz = np.asarray(xyz, float)
     moved = rng.uniform(size=len(xyz)) < 0.5
+    from scipy.spatial.transform import Rotation
+
     v, ax = rng.normal(size=3), rng.normal(size=3)
     v, ax = v / np.linalg.norm(v), ax / np.linalg.norm(ax)
-    k = np.array([[0, -ax[2], ax[1]], [ax[2], 0, -ax[0]], [-ax[1], ax[0], 0]])
-    a = np.radians(turn_deg)
-    rot = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k)  # Rodrigues
+    rot = Rotation.from_rotvec(np.radians(turn_deg) * ax).as_matrix()
     c = xyz.mean(axis=0)
     out = xyz.copy()
     out[moved] = (xyz[moved] - c) @ rot.T + c + shift_m * v

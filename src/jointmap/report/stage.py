@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from jointmap import __version__
+from jointmap.errors import InputError
 from jointmap.io import atomic_output, file_hash, read_provenance, read_table
 from jointmap.report import html as H
 
@@ -335,7 +336,7 @@ def _stage_summary(stage: str, s: _Site) -> str:
                 text = f"{len(t) - len(unseen)} ROIs from boxes + {n:,} points no camera saw"
             try:
                 cov = read_provenance(s.path("roi/rois.parquet")).get("coverage") or {}
-            except Exception:  # a table without provenance: the counts above stand
+            except InputError:  # a table without provenance: the counts above stand
                 cov = {}
             share = cov.get("boxed_share_of_seen")
             if isinstance(share, int | float) and share == share:

@@ -103,6 +103,16 @@ def _union_sorted(parts: list[np.ndarray]) -> np.ndarray:
     return a[np.r_[True, a[1:] != a[:-1]]]
 
 
+def _visible(cam: Camera, xyz: np.ndarray, grid, spacing_m: float):
+    """Indices of the points ``cam`` sees (z-buffer; only the blocks of ``grid`` that can
+    fall in its view are projected, all points without a grid) and their pixels."""
+    sub = grid.candidates(cam) if grid is not None else np.arange(len(xyz))
+    xs = xyz[sub] if grid is not None else xyz
+    uv, depth = project_points(cam, xs)
+    vis = visible_mask(cam, xs, spacing_m=spacing_m, uv=uv, depth=depth)
+    return sub[vis], uv[vis]
+
+
 def rois_from_boxes(
     xyz: np.ndarray,
     cameras: Mapping[str, Camera],
@@ -177,19 +187,14 @@ def rois_from_boxes(
         if cam is None:
             warnings.append(f"image {image}: no registered camera, {len(boxes)} boxes skipped")
             continue
-        sub = grid.candidates(cam) if grid is not None else np.arange(len(xyz))
-        xs = xyz[sub] if grid is not None else xyz
-        uv, depth = project_points(cam, xs)
-        vis = visible_mask(cam, xs, spacing_m=spacing_m, uv=uv, depth=depth)
-        vidx = sub[vis]
+        vidx, uv = _visible(cam, xyz, grid, spacing_m)
         seen[vidx] = True
-        u, v = uv[vis, 0], uv[vis, 1]
+        u, v = uv[:, 0], uv[:, 1]
         tiles = _TileIndex(u, v, cam.width, cam.height)
         if vote:
             n_vis[vidx] += 1
             boxed = []
-        logger.debug("roi: %s: %d of %d points projected, %d visible", image, len(sub),
-                     len(xyz), len(vidx))  # fmt: skip
+        logger.debug("roi: %s: %d of %d points visible", image, len(vidx), len(xyz))
         for row in boxes.itertuples(index=False):
             w, h = row.x2 - row.x1, row.y2 - row.y1
             x1, x2 = row.x1 - margin_frac * w, row.x2 + margin_frac * w
@@ -208,10 +213,7 @@ def rois_from_boxes(
             n_in[np.unique(np.concatenate(boxed))] += 1  # once per camera, however many boxes
     if unseen_roi:  # the cameras without boxes saw their view too
         for image in sorted(set(cameras) - set(detections["image"])):
-            cam = cameras[image]
-            sub = grid.candidates(cam) if grid is not None else np.arange(len(xyz))
-            uv, depth = project_points(cam, xyz[sub])
-            seen[sub[visible_mask(cam, xyz[sub], spacing_m=spacing_m, uv=uv, depth=depth)]] = True
+            seen[_visible(cameras[image], xyz, grid, spacing_m)[0]] = True
     if vote and cand_points:
         ok = n_in >= min_view_share * n_vis - 1e-9
         before = sum(len(c) for c in cand_points)
