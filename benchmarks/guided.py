@@ -33,7 +33,9 @@ much of the face as on real slopes, plus the four scenarios at 300 k points for 
      back-projected with ``roi.min_view_share`` 0.5 (a point stays where at least half of the
      cameras that see it box it); **guided, labels / perturbed, boxes only** — without the
      ROI of the points no camera sees (``roi.unseen_roi: false``, the paper's method; the
-     default modes include that ROI, as the workflow does).
+     default modes include that ROI, as the workflow does); **guided, shipped detector** (and
+     **boxes only**) — the boxes of the shipped detector (``resources/detector/jointmap-n.pt``,
+     the workflow's ``detect`` config) instead of the label boxes.
 
 Accuracy with :func:`jointmap.evaluate.evaluate_segmentation` (recall, mean IoU, dip and
 dip-direction RMSE, spacing error), and recall over the set facets in the photographs' field
@@ -91,7 +93,8 @@ DEFAULT_SITES = (
 )
 MODES = ("unguided", "labels", "perturbed", "labels_truth", "perturbed_truth",
          "labels_truth_same_cap", "labels_nogrow", "truth3d", "labels_vote",
-         "perturbed_vote", "labels_strict", "perturbed_strict")  # fmt: skip
+         "perturbed_vote", "labels_strict", "perturbed_strict", "detector",
+         "detector_strict")  # fmt: skip
 MODE_NAMES = {
     "unguided": "unguided",
     "labels": "guided, labels",
@@ -99,6 +102,8 @@ MODE_NAMES = {
     "labels_vote": "guided, labels, view vote 0.5",
     "perturbed_vote": "guided, perturbed, view vote 0.5",
     "labels_strict": "guided, labels, boxes only",
+    "detector": "guided, shipped detector",
+    "detector_strict": "guided, shipped detector, boxes only",
     "perturbed_strict": "guided, perturbed, boxes only",
     "labels_truth": "guided, labels, true cameras",
     "perturbed_truth": "guided, perturbed, true cameras",
@@ -294,7 +299,29 @@ def back_project(site: Site, cams, det: pd.DataFrame, roi_cfg) -> tuple[list, di
         order = np.argsort(rid, kind="stable")
         _, starts = np.unique(rid[order], return_index=True)
         rois = [np.sort(c) for c in np.split(pid[order], starts[1:])]
-    return rois, {"roi_wall_s": time.perf_counter() - t0, "roi_cpu_s": time.process_time() - c0}
+    t = {"roi_wall_s": time.perf_counter() - t0, "roi_cpu_s": time.process_time() - c0}
+    t["boxed_share_of_seen"] = res.coverage.get("boxed_share_of_seen", np.nan)
+    return rois, t
+
+
+def model_detections(site: Site, work: Path, threads: int) -> tuple[pd.DataFrame, dict]:
+    """Boxes of the shipped detector on the site's photographs, with the workflow's
+    ``detect`` config (:func:`jointmap.detect.stage.detect_model_stage`); wall / CPU s."""
+    from jointmap.detect.stage import _set_threads, detect_model_stage
+
+    cfg = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
+    _set_threads(threads)
+    t0, c0 = time.perf_counter(), time.process_time()
+    det = detect_model_stage(
+        site.path / "photos" / "images",
+        REPO / "resources" / "detector" / "jointmap-n.pt",
+        work / "detect" / "detections.parquet",
+        cfg.get("detect", {}),
+    )
+    return det, {
+        "detect_wall_s": time.perf_counter() - t0,
+        "detect_cpu_s": time.process_time() - c0,
+    }
 
 
 def perturb_detections(det: pd.DataFrame, cams, rng, *, miss=0.1, false=0.1, shift_px=5.0):
@@ -383,6 +410,7 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
     share = float(np.isin(site.fid, sorted(site.set_facets)).mean())
     reg["set_facet_share"] = round(share, 3)
     reg["speedup_bound"] = round(1.0 / share, 2) if share > 0 else np.nan
+    model_det = None
     for mode in a.modes:
         row = {**base, "mode": MODE_NAMES[mode]}
         prof = a.profile and mode in ("unguided", "labels")
@@ -398,6 +426,13 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
                 print(row, file=sys.stderr, flush=True)
                 continue
             boxes = det
+            if mode.startswith("detector"):
+                if model_det is None:
+                    model_det = model_detections(
+                        site, CACHE / "work" / f"{scenario}_{n}", a.threads
+                    )
+                boxes = model_det[0]
+                row.update(model_det[1])
             if mode.startswith("perturbed"):
                 boxes = perturb_detections(det, cm, np.random.default_rng(a.seed))
             roi_cfg = img["roi_cfg"]
@@ -471,9 +506,11 @@ def main(argv=None) -> int:
         regs.append(g)
         profiles += p
     A = pd.DataFrame(rows)
-    acc = ["scenario", "n_points", "mode", "roi_share", "n_rois", "recall", "recall_in_view",
+    acc = ["scenario", "n_points", "mode", "n_boxes", "roi_share", "boxed_share_of_seen",
+           "n_rois", "recall", "recall_in_view",
            *COLS[1:], "n_planes"]  # fmt: skip
-    tim = ["scenario", "n_points", "mode", "roi_wall_s", "roi_cpu_s", "segment_wall_s",
+    tim = ["scenario", "n_points", "mode", "detect_wall_s", "detect_cpu_s", "roi_wall_s",
+           "roi_cpu_s", "segment_wall_s",
            "segment_cpu_s", "seg_speedup_cpu", "seg_speedup_wall", "n_working",
            "voxel_m"]  # fmt: skip
     acc = [c for c in acc if c in A]
@@ -504,7 +541,9 @@ def main(argv=None) -> int:
         "perfect ROI would hold; speedup_bound = 1 / set_facet_share, the speed-up of such "
         "ROIs if segmentation work scaled with the ROI points (it scales a little slower). "
         "Guided planes grow beyond the ROIs "
-        "(segment.roi_grow) except in the 'not grown' mode.",
+        "(segment.roi_grow) except in the 'not grown' mode. boxed_share_of_seen: share of "
+        "the points some registered camera sees that lie in a box (roi coverage); "
+        "detect_*_s: the shipped detector on the photographs (detector modes).",
         "",
         "## Image path per site (sfm + register, labels)",
         "",

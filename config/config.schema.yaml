@@ -146,7 +146,7 @@ properties:
         minimum: 0
         maximum: 1
         default: 0.6
-        description: share of ICP residuals under half the TLS spacing for a trusted result
+        description: share of the ICP inlier residuals under half of max(TLS spacing, GSD) for a trusted result
       icp_min_track_length:
         type: integer
         minimum: 2

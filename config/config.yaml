@@ -51,7 +51,8 @@ register:
   icp_max_dist_residuals: 3.0    # initial correspondence distance / r
   global_min_fitness: 0.6        # global registration: share of SfM points on the TLS surface
   min_inlier_share: 0.3          # ICP inlier share below this -> degraded (unguided fallback)
-  min_share_below_half_spacing: 0.6  # ICP residuals under s/2 below this share -> degraded
+  min_share_below_half_spacing: 0.6  # ICP inlier residuals under max(s, GSD)/2 below this
+                                 #   share -> degraded
   # SfM points the ICP uses (all are reported): the well-triangulated ones. A short track,
   # a large reprojection error or a small triangulation angle means a poor depth. Raising
   # the track length lowers the RMSE but leaves the ICP fewer, more central points and a

@@ -251,3 +251,32 @@ def test_exif_centres_match_poses_csv(site):
     assert len(m) == len(imgs)
     d = m[["x", "y", "z"]].to_numpy() - m[["x_csv", "y_csv", "z_csv"]].to_numpy()
     assert np.abs(d).max() < 0.05
+
+
+def test_points_off_the_scan_do_not_degrade_a_good_registration(site, registered, tmp_path):
+    """Half the SfM points far off every scanned surface (2 m along the slope normal, poorly
+    triangulated, as on surfaces the scanner did not see or in a narrow-baseline flight):
+    over every point the residual share falls below the trust level, but the check counts
+    the inlier correspondences, so the registration stays trusted and as accurate."""
+    import shutil
+
+    from jointmap.io import read_cloud, write_cloud
+
+    _, m0 = registered
+    sfm = tmp_path / "sfm"
+    shutil.copytree(site["sfm"], sfm)
+    sp = read_cloud(sfm / "sparse.laz")
+    xyz = sp.xyz
+    normal = np.linalg.eigh(np.cov((xyz - xyz.mean(axis=0)).T))[1][:, 0]  # the slope's
+    off = xyz + (2.0 / m0["scale"]) * normal  # 2 m in the world frame
+    dims = {k: np.concatenate([np.asarray(v), np.asarray(v)]) for k, v in sp.dims.items()}
+    dims["tri_angle_deg"][len(xyz) :] = 1.0  # below icp_min_tri_angle_deg: not ICP points
+    write_cloud(sfm / "sparse.laz", np.vstack([xyz, off]), dims)
+    m = register_stage(
+        sfm, site["cloud"], tmp_path / "reg", poses_csv=site["poses"],
+        truth_cameras=site["truth_cameras"], config={"register": {"seed": 0}},
+    )  # fmt: skip
+    assert m["n_sparse_points"] == 2 * m0["n_sparse_points"]
+    assert m["share_below_trust_threshold_all"] < 0.6 <= m["share_below_trust_threshold"]
+    assert not m["degraded"], m["degraded_reason"]
+    assert m["centre_rmse_m"] < 0.10 and m["centre_rmse_m"] < 1.5 * m0["centre_rmse_m"] + 0.01

@@ -208,9 +208,11 @@ def register_stage(
     initial residual (:func:`jointmap.register.icp.adaptive_schedule`).
 
     The metrics record ``method`` (gnss | global | none). A result that cannot be trusted
-    (SfM degraded or without points, no global consensus, ICP not converged or with fewer
-    than ``min_inlier_share`` inliers) is written all the same with ``degraded: true`` and a
-    ``degraded_reason``; the roi stage then hands the site to unguided segmentation.
+    (SfM degraded or without points, no global consensus, ICP not converged, with fewer
+    than ``min_inlier_share`` inliers, or with fewer than ``min_share_below_half_spacing`` of
+    the inlier residuals under half of max(TLS spacing, GSD)) is written all the same with
+    ``degraded: true`` and a ``degraded_reason``; the roi stage then hands the site to
+    unguided segmentation.
     ``method: gnss`` without 3 positioned cameras raises :class:`InputError`.
     """
     t0 = time.perf_counter()
@@ -356,13 +358,18 @@ def register_stage(
     if inlier_share < float(cfg["min_inlier_share"]):
         reasons.append(f"ICP inlier share {inlier_share:.2f} < {cfg['min_inlier_share']}")
     below = float(np.mean(np.abs(np.nan_to_num(r, nan=np.inf)) < half))
-    # trust check at the scale the SfM points can reach: half of max(TLS spacing, GSD)
+    # trust check at the scale the SfM points can reach: half of max(TLS spacing, GSD), over
+    # the inlier correspondences (as the paper's Table 1 counts them). Over every SfM point
+    # the share also falls with the points on surfaces the scanner did not see and with
+    # poorly triangulated points (a narrow-baseline flight), which say nothing of the fit.
     half_eff = 0.5 * max(spacing, gsd)
-    below_eff = float(np.mean(np.abs(np.nan_to_num(r, nan=np.inf)) < half_eff))
+    below_eff = float(np.mean(np.abs(rin) < half_eff)) if len(rin) else 0.0
+    below_eff_all = float(np.mean(np.abs(np.nan_to_num(r, nan=np.inf)) < half_eff))
     if below_eff < float(cfg["min_share_below_half_spacing"]):
-        reasons.append(f"only {100 * below_eff:.0f} % of ICP residuals under half the TLS "
-                       f"spacing or GSD, whichever is larger ({1000 * half_eff:.1f} mm; < "
-                       f"{100 * float(cfg['min_share_below_half_spacing']):.0f} %)")  # fmt: skip
+        need = 100 * float(cfg["min_share_below_half_spacing"])
+        reasons.append(f"only {100 * below_eff:.0f} % of the ICP inlier residuals under half "
+                       f"the TLS spacing or GSD, whichever is larger ({1000 * half_eff:.1f} "
+                       f"mm; < {need:.0f} %)")  # fmt: skip
     metrics.update({
         "n_sparse_points": int(len(r)),
         "inlier_correspondences": int(inlier.sum()),
@@ -376,6 +383,7 @@ def register_stage(
         "share_below_half_spacing": below,
         "trust_threshold_m": half_eff,
         "share_below_trust_threshold": below_eff,
+        "share_below_trust_threshold_all": below_eff_all,
         "share_below_half_spacing_inliers": float(np.mean(np.abs(rin) < half)) if len(rin) else 0.0,
         "scale": T_world.s,
         "icp_iterations": res.iterations,
