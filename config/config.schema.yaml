@@ -393,6 +393,12 @@ properties:
         type: boolean
         default: true
         description: the points no registered camera sees form one more ROI (false = only the boxes)
+      min_boxed_share:
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.3
+        description: boxes holding less than this share of the points the cameras see -> unguided fallback, flagged (0 = off; needs unseen_roi)
   segment:
     type: object
     additionalProperties: false

@@ -123,6 +123,10 @@ roi:
                                  #   (source_boxes "unseen"), segmented as in an unguided run:
                                  #   photographs rule discontinuities out only where they looked;
                                  #   false: segment strictly inside the boxes (the paper)
+  min_boxed_share: 0.3           # boxes holding less than this share of what the cameras see
+                                 #   (with unseen_roi): the detections missed most of the
+                                 #   photographed rock, so the site is segmented unguided,
+                                 #   flagged (0: always trust the boxes)
 
 segment:
   # Point-cloud segmentation (PCA normals -> set detection on the sphere -> connected

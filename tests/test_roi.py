@@ -296,3 +296,50 @@ def test_guided_segmentation_maps_the_part_no_photograph_saw():
         )
     assert found[False] == [(35, 120)]
     assert found[True] == [(35, 120), (60, 250)]
+
+
+def test_boxes_that_miss_most_of_the_view_fall_back_to_unguided(tmp_path, caplog):
+    """The roi stage on the flat grid of ``test_points_no_camera_sees_form_one_more_roi``
+    (camera a sees the 5600 points x >= -2): one box over x 0-1 holds 20 x 40 = 800 of them
+    (14 %), under ``min_boxed_share`` 0.3, so no ROI is written and the site is flagged for
+    unguided segmentation, the coverage kept in the provenance; at 0.1 the box's ROI and the
+    unseen one are written; a share outside 0-1 is a one-line InputError."""
+    import logging
+
+    from jointmap.errors import InputError
+    from jointmap.io import read_provenance, read_table, write_cloud, write_table
+    from jointmap.roi.stage import roi_stage
+
+    ground = _grid(-4.975, 5, -0.975, 1, 0.0, 0.05)
+    write_cloud(tmp_path / "cloud.laz", ground)
+    write_table(
+        pd.DataFrame({"median_spacing_m": [0.05]}), tmp_path / "stats.parquet", stage="ingest"
+    )
+    cam = _camera([8.0, 0, 20])
+    q = 0.0, 1.0, 0.0, 0.0  # 180 deg about x: DOWN
+    assert np.allclose(quat2rotmat(*q), DOWN)
+    cams = pd.DataFrame({"image": ["a.jpg"], "x": [UTM[0] + 8.0], "y": [UTM[1]],
+                         "z": [UTM[2] + 20.0], "qw": [q[0]], "qx": [q[1]], "qy": [q[2]],
+                         "qz": [q[3]], "fx": [cam.fx], "fy": [cam.fy], "cx": [cam.cx],
+                         "cy": [cam.cy], "width": [cam.width], "height": [cam.height],
+                         "registered": [True]})  # fmt: skip
+    write_table(cams, tmp_path / "cams.parquet", stage="register")
+    det = pd.DataFrame({"image": ["a.jpg"], "x1": [100.0], "y1": [440.0], "x2": [150.0],
+                        "y2": [560.0], "score": [1.0], "class": [0]})  # x 0-1  # fmt: skip
+    write_table(det, tmp_path / "det.parquet", stage="detect")
+    names = ("cloud.laz", "det.parquet", "cams.parquet", "stats.parquet", "rois.parquet",
+             "members.parquet")  # fmt: skip
+    args = [tmp_path / n for n in names]
+    cfg = {"margin_frac": 0.0}
+    with caplog.at_level(logging.WARNING):
+        res = roi_stage(*args, config=cfg)
+    assert res.rois.empty and read_table(tmp_path / "members.parquet").empty
+    prov = read_provenance(tmp_path / "members.parquet")
+    assert prov["fallback"] == "unguided" and "14.3 % of the points" in prov["degraded_reason"]
+    assert prov["coverage"]["n_seen"] == 5600 and prov["coverage"]["n_boxed"] == 800
+    assert "DEGRADED" in caplog.text
+    res = roi_stage(*args, config={**cfg, "min_boxed_share": 0.1})
+    assert res.rois["n_points"].tolist() == [800, 2400]
+    assert read_provenance(tmp_path / "rois.parquet")["fallback"] == ""
+    with pytest.raises(InputError, match="min_boxed_share"):
+        roi_stage(*args, config={**cfg, "min_boxed_share": 1.5})

@@ -23,11 +23,15 @@ __all__ = ["FALLBACK_UNGUIDED", "cameras_from_table", "detect_labels_stage", "ro
 FALLBACK_UNGUIDED = "unguided"
 
 
-def _fallback(out_rois, out_members, cfg, inputs, reason: str, t0: float) -> RoiResult:
+def _fallback(
+    out_rois, out_members, cfg, inputs, reason: str, t0: float, coverage: dict | None = None
+) -> RoiResult:
     """Empty ROI tables flagged ``fallback: unguided`` (the segment stage honours it)."""
     logger.warning("roi: DEGRADED: %s: no ROIs, the site is segmented unguided", reason)
     res = _empty()
     extra = {"fallback": FALLBACK_UNGUIDED, "degraded_reason": reason, "warnings": [reason]}
+    if coverage:
+        extra["coverage"] = coverage
     wall = time.perf_counter() - t0
     for df, path in ((res.rois, out_rois), (res.members, out_members)):
         write_table(df, path, stage="roi", config=cfg, inputs=inputs, wall_time_s=wall,
@@ -79,7 +83,14 @@ def roi_stage(
     cloud_path, detections_path, cameras_path, stats_path, out_rois, out_members, *, config=None
 ):
     """Back-project every detection box into the cloud: ``roi/rois.parquet`` and
-    ``roi/members.parquet`` (roi_id, point_id). Outlier points are never ROI members."""
+    ``roi/members.parquet`` (roi_id, point_id). Outlier points are never ROI members.
+
+    Where the boxes hold less than ``min_boxed_share`` of the points the registered cameras
+    see (``coverage.boxed_share_of_seen``, counted when ``unseen_roi`` is on), the detections
+    missed most of the photographed rock (a detector meeting photographs unlike its training
+    set does this): no ROIs are written and the site is segmented unguided, flagged, since
+    guiding by those boxes would drop every discontinuity they missed (0 disables).
+    """
     t0 = time.perf_counter()
     cfg = {
         "margin_frac": 0.05,
@@ -87,8 +98,12 @@ def roi_stage(
         "merge_overlap": 0.5,
         "min_view_share": 0.0,
         "unseen_roi": True,
+        "min_boxed_share": 0.3,
         **dict(config or {}),
     }
+    min_boxed = float(cfg["min_boxed_share"])
+    if not 0.0 <= min_boxed <= 1.0:
+        raise InputError(f"roi.min_boxed_share must be within 0-1, got {min_boxed}")
     try:
         reg_metrics = read_provenance(cameras_path).get("metrics", {}) or {}
     except InputError:  # a cameras table from elsewhere, without provenance
@@ -113,7 +128,20 @@ def roi_stage(
         keep = np.asarray(cloud.dims["outlier"]) == 0
     idx = np.flatnonzero(keep)
     pid = np.asarray(cloud.dims.get("point_id", np.arange(len(cloud.xyz))), np.uint64)
-    res = rois_from_boxes(cloud.xyz[idx], cams, det, spacing_m=spacing, point_ids=pid[idx], **cfg)
+    keys = ("margin_frac", "min_points", "merge_overlap", "min_view_share", "unseen_roi")
+    res = rois_from_boxes(
+        cloud.xyz[idx], cams, det, spacing_m=spacing, point_ids=pid[idx],
+        **{k: cfg[k] for k in keys},
+    )  # fmt: skip
+    boxed = res.coverage.get("boxed_share_of_seen", float("nan"))
+    if min_boxed > 0 and np.isfinite(boxed) and boxed < min_boxed:
+        reason = (
+            f"{detections_path}: the {len(det)} boxes hold {100 * boxed:.1f} % of the points "
+            f"the cameras see (roi.min_boxed_share {100 * min_boxed:.0f} %): the detections "
+            "miss most of the photographed rock"
+        )
+        return _fallback(out_rois, out_members, cfg, [detections_path, cameras_path], reason,
+                         t0, res.coverage)  # fmt: skip
     if res.rois.empty:
         reason = f"{detections_path}: none of the {len(det)} boxes gave an ROI"
         return _fallback(out_rois, out_members, cfg, [detections_path, cameras_path], reason, t0)
