@@ -280,3 +280,41 @@ def test_points_off_the_scan_do_not_degrade_a_good_registration(site, registered
     assert m["share_below_trust_threshold_all"] < 0.6 <= m["share_below_trust_threshold"]
     assert not m["degraded"], m["degraded_reason"]
     assert m["centre_rmse_m"] < 0.10 and m["centre_rmse_m"] < 1.5 * m0["centre_rmse_m"] + 0.01
+
+
+def test_roll_starts_resolve_the_turn_about_a_flight_strip():
+    """Twelve cameras along one strip (x 0-33 m, 10 m in front of and 20 m above the slope,
+    +-0.5 m off the line): GNSS of 3 m RMS fixes the strip but not the turn about it,
+    sigma = 3 / (0.5 sqrt 12) rad = 99.2 deg by hand, so the ICP gets starts all round the
+    strip. From a guess turned 50 deg about the strip, the ICP alone stays off; with the
+    starts it recovers the slope to 5 cm. A camera grid spread 10 m both ways gets two turns
+    each way at 3 m GNSS and none at 1 m."""
+    from jointmap.register.stage import roll_starts
+
+    rng = np.random.default_rng(7)
+    target = _surface(60_000, rng)
+    truth = Similarity(2.0, Rotation.from_euler("z", 20, degrees=True).as_matrix(), np.r_[1, 2, 0])
+    pts = _surface(3_000, rng) + rng.normal(0, 0.005, (3_000, 3))
+    src = truth.inverse().apply(pts)
+    off = 0.5 * np.tile([1.0, -1.0, -1.0, 1.0], 3)  # uncorrelated with x: the axis stays x
+    cams = np.column_stack([np.arange(12) * 3.0, -10 + off, np.full(12, 20.0)])
+    axis_c = cams.mean(axis=0)
+    turn = Rotation.from_rotvec(np.radians(50.0) * np.r_[1.0, 0, 0]).as_matrix()
+    init = Similarity(1.0, turn, axis_c - turn @ axis_c).compose(truth)
+    starts, sigma = roll_starts(init, truth.inverse().apply(cams), 3.0, 12, 15.0)
+    assert sigma == pytest.approx(np.degrees(3.0 / (0.5 * np.sqrt(12))), rel=1e-6)
+    assert len(starts) == 23  # every 15 deg round the circle, the guess itself excluded
+    kw = {"voxels": (1.0, None), "max_dist": 3.0, "with_scale": False}
+    alone = scaled_icp(src, target, init, **kw)
+    err = np.linalg.norm(alone.transform.apply(src) - pts, axis=1)
+    assert np.median(err) > 1.0
+    res = scaled_icp(src, target, init, extra_starts=starts, **kw)
+    assert np.median(np.linalg.norm(res.transform.apply(src) - pts, axis=1)) < 0.05
+    grid = np.column_stack([np.repeat(np.arange(4) * 10.0, 3), np.tile([-10.0, 0, 10], 4),
+                            np.full(12, 20.0)])  # fmt: skip
+    # rho = std(y) = 8.165 m: sigma = 3 / (8.165 sqrt 12) rad = 6.08 deg; 3 sigma = 18.2 deg
+    # reaches past one 15-deg step: turns of +-15 and +-30 deg; with 1 m GNSS, none
+    few, sigma_grid = roll_starts(truth, truth.inverse().apply(grid), 3.0, 12, 15.0)
+    assert sigma_grid == pytest.approx(np.degrees(3.0 / (np.sqrt(200 / 3) * np.sqrt(12))))
+    assert len(few) == 4
+    assert roll_starts(truth, truth.inverse().apply(grid), 1.0, 12, 15.0)[0] == []

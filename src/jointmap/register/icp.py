@@ -283,6 +283,7 @@ def scaled_icp(
     surfaces: Sequence[TargetSurface] | None = None,
     scale_search: float = 0.0,
     scale_steps: int = 17,
+    extra_starts: Sequence[Similarity] = (),
 ) -> IcpResult:
     """Register ``src`` (N, 3) to the surface sampled by ``target_xyz`` (M, 3).
 
@@ -310,6 +311,9 @@ def scaled_icp(
         with the smallest robust residual (points without a partner count as the
         correspondence distance) goes on to the finer levels; the search stops at the first
         start whose median residual is under a quarter of ``min_dist``.
+    extra_starts : sequence of Similarity
+        More starts of that search, tried after ``init`` and before the random ones (e.g.
+        turns about an axis the initial guess leaves undetermined).
     scale_search, scale_steps : float, int
         With ``with_scale``: before the free-scale refinement, try ``scale_steps`` scales
         spread over ``1 +- scale_search`` times the coarse result (about the model centroid),
@@ -367,10 +371,10 @@ def scaled_icp(
     history: list = []
     coarse = list(range(n_lv - 1))
     total = 0
-    if n_starts > 1 and coarse:
+    if (n_starts > 1 or extra_starts) and coarse:
         rng = np.random.default_rng(seed)
         c0 = T.apply(src).mean(axis=0)
-        starts = [T]
+        starts = [T, *extra_starts]
         for _ in range(n_starts - 1):
             axis = rng.normal(size=3)
             axis /= np.linalg.norm(axis)
@@ -389,7 +393,8 @@ def scaled_icp(
             if best[0] < 0.25 * min_dist:  # clearly inside the basin: stop searching
                 break
         T = best[1]
-        logger.info("icp: best of %d starts, coarse median residual %.3f m", n_starts, best[0])
+        logger.info("icp: best of %d starts, coarse median residual %.3f m", len(starts),
+                    best[0])  # fmt: skip
         T, it = search_scale(T)
         total += it
         T, inl, it, converged, dmax = run_levels(T, coarse + [n_lv - 1], history, max_iter)

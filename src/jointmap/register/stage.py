@@ -44,6 +44,7 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from jointmap.errors import InputError
 from jointmap.io import atomic_output, read_cloud, read_provenance, read_table, write_table
@@ -180,6 +181,38 @@ def _gnss_similarity(m: pd.DataFrame, origin: np.ndarray, cfg: Mapping):
     return T, inl, float(np.sqrt(np.mean(res[inl] ** 2))), thr
 
 
+def roll_starts(
+    T: Similarity, centres: np.ndarray, rmse_m: float, n_used: int, step_deg: float
+) -> tuple[list[Similarity], float]:
+    """Extra ICP starts for a GNSS similarity whose cameras lie nearly on a line.
+
+    Camera centres along one flight strip fix the strip's direction but hardly the turn
+    about it: with GNSS residuals of RMS ``rmse_m`` over ``n_used`` centres at RMS distance
+    rho from the strip's axis (the major principal axis of ``T(centres)``), that turn is
+    uncertain by sigma = rmse_m / (rho sqrt(n_used)) rad. Where 3 sigma exceeds
+    ``step_deg`` (the random starts' reach), returns turns of ``T`` about the axis through
+    the cameras' centroid, every ``step_deg`` over +-3 sigma (at most the whole circle),
+    and sigma in degrees; else no starts.
+    """
+    c = T.apply(np.asarray(centres, float))
+    if len(c) < 3 or not np.isfinite(rmse_m) or step_deg <= 0:
+        return [], float("nan")
+    c0 = c.mean(axis=0)
+    _, sv, vt = np.linalg.svd(c - c0, full_matrices=False)
+    rho = float(np.sqrt((sv[1] ** 2 + sv[2] ** 2) / len(c)))
+    sigma = float(np.degrees(rmse_m / max(rho * np.sqrt(max(n_used, 1)), 1e-9)))
+    if not 3.0 * sigma > step_deg:
+        return [], sigma
+    reach = min(3.0 * sigma, 180.0)
+    n = int(np.ceil(reach / step_deg))
+    angles = [a for a in step_deg * np.arange(-n, n + 1) if a != 0 and -180.0 < a <= 180.0]
+    out = []
+    for a in angles:
+        R = Rotation.from_rotvec(np.radians(a) * vt[0]).as_matrix()
+        out.append(Similarity(1.0, R, c0 - R @ c0).compose(T))
+    return out, sigma
+
+
 def _subsample(xyz: np.ndarray, n: int, seed: int) -> np.ndarray:
     if len(xyz) <= n:
         return xyz
@@ -254,6 +287,7 @@ def register_stage(
     m = reg.merge(gnss, on="image", suffixes=("", "_gnss"))
     metrics.update(position_source=source, gnss_correspondences=len(m))
     T_init, init_residual = None, np.nan
+    extra_starts: list[Similarity] = []
     if cfg["method"] in ("auto", "gnss"):
         why = ""
         if len(m) < 3:
@@ -270,6 +304,15 @@ def register_stage(
                            gnss_rmse_m=gnss_rmse)  # fmt: skip
             logger.info("register: GNSS similarity from %d/%d centres, scale %.5f, rms %.3f m",
                         int(g_inl.sum()), len(m), T_init.s, gnss_rmse)  # fmt: skip
+            extra_starts, roll_sigma = roll_starts(
+                T_init, m.loc[g_inl, ["x", "y", "z"]].to_numpy(float), gnss_rmse,
+                int(g_inl.sum()), float(cfg["icp_start_rot_deg"]),
+            )  # fmt: skip
+            metrics.update(gnss_roll_sigma_deg=roll_sigma, icp_roll_starts=len(extra_starts))
+            if extra_starts:
+                logger.info("register: the cameras lie nearly on a line: the turn about it is "
+                            "uncertain by %.0f deg, so the ICP also starts from %d turns",
+                            roll_sigma, len(extra_starts))  # fmt: skip
         elif cfg["method"] == "gnss":
             raise InputError(why)
         else:
@@ -339,7 +382,7 @@ def register_stage(
         trim=float(cfg["icp_trim"]), with_scale=bool(cfg["icp_with_scale"]),
         n_starts=int(cfg["icp_starts"]), start_rot_deg=float(cfg["icp_start_rot_deg"]),
         start_trans_m=sched.start_trans_m, seed=seed,
-        scale_search=float(cfg["icp_scale_search"]),
+        scale_search=float(cfg["icp_scale_search"]), extra_starts=extra_starts,
     )  # fmt: skip
     shift = Similarity(1.0, np.eye(3), origin)
     T_world = shift.compose(res.transform)
