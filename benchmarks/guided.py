@@ -397,7 +397,8 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
     print(f"{spec}: {len(site.xyz)} points, spacing {site.spacing:.4f} m", file=sys.stderr)
     base = {"scenario": scenario, "n_points": int(n), "generator": generator_of(d)}
     rows, profiles = [], []
-    img = image_path(site, CACHE / "work" / f"{scenario}_{n}", a.threads, a.reuse_sfm)
+    work = CACHE / "work" / f"{scenario}_{n}_{a.seed}"  # per site and seed (--reuse-sfm)
+    img = image_path(site, work, a.threads, a.reuse_sfm)
     reg = {**base, **img["stats"]}
     print(reg, file=sys.stderr, flush=True)
     cams, det = img["cams"], img["det"]
@@ -428,9 +429,7 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
             boxes = det
             if mode.startswith("detector"):
                 if model_det is None:
-                    model_det = model_detections(
-                        site, CACHE / "work" / f"{scenario}_{n}", a.threads
-                    )
+                    model_det = model_detections(site, work, a.threads)
                 boxes = model_det[0]
                 row.update(model_det[1])
             if mode.startswith("perturbed"):
