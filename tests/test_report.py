@@ -223,6 +223,31 @@ def test_optional_results_shown(site, tmp_path):
     assert "2 ROIs from boxes + 1,234 points no camera saw (the boxes hold 15 % of what" in text
 
 
+def test_stages_table_states_a_fallback_to_unguided(site, tmp_path):
+    """A degraded registration and an roi stage that fell back (boxes under
+    roi.min_boxed_share): the stages table gives both reasons, not an empty ROI count."""
+    res, bench, _, _ = site
+    (res / "register").mkdir(exist_ok=True)
+    reason = "ICP did not converge in 60 iterations"
+    (res / "register" / "metrics.json").write_text(
+        json.dumps({"degraded": True, "degraded_reason": reason, "point_to_plane_rmse_m": 0.2})
+    )
+    (res / "roi").mkdir(exist_ok=True)
+    why = "det.parquet: the 3 boxes hold 12.0 % of the points the cameras see"
+    empty = pd.DataFrame(
+        {"roi_id": pd.Series([], dtype="int32"), "n_points": pd.Series([], dtype="int64")}
+    )
+    write_table(empty, res / "roi" / "rois.parquet", stage="roi",
+                extra={"fallback": "unguided", "degraded_reason": why})  # fmt: skip
+    try:
+        text = report_stage(SITE, res, tmp_path / "r.html", benchmarks_dir=bench).read_text()
+    finally:
+        for p in ("register/metrics.json", "roi/rois.parquet"):
+            (res / p).unlink()
+    assert f"degraded, the site is segmented unguided: {reason}" in text
+    assert f"no ROIs, the site is segmented unguided: {why}" in text
+
+
 def test_provenance_flags_stale_input(site, tmp_path):
     res, bench, _, text = site
     rows = _provenance_rows(text)

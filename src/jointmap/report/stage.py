@@ -318,6 +318,8 @@ def _stage_summary(stage: str, s: _Site) -> str:
             return f"{len(t)} images" if t is not None else ""
         elif stage == "register":
             m = _read_json(s.path("register/metrics.json"))
+            if m.get("degraded"):
+                return f"degraded, the site is segmented unguided: {m.get('degraded_reason', '')}"
             keys = [k for k in m if "rmse" in k.lower()]
             return ", ".join(f"{k} {H.fmt_value(m[k])}" for k in keys[:2])
         elif stage == "detect":
@@ -335,9 +337,13 @@ def _stage_summary(stage: str, s: _Site) -> str:
                 n = int(unseen["n_points"].sum())
                 text = f"{len(t) - len(unseen)} ROIs from boxes + {n:,} points no camera saw"
             try:
-                cov = read_provenance(s.path("roi/rois.parquet")).get("coverage") or {}
+                prov = read_provenance(s.path("roi/rois.parquet"))
             except InputError:  # a table without provenance: the counts above stand
-                cov = {}
+                prov = {}
+            if prov.get("fallback"):
+                why = prov.get("degraded_reason", "")
+                return f"no ROIs, the site is segmented {prov['fallback']}: {why}"
+            cov = prov.get("coverage") or {}
             share = cov.get("boxed_share_of_seen")
             if isinstance(share, int | float) and share == share:
                 text += f" (the boxes hold {100 * share:.0f} % of what the cameras see)"
