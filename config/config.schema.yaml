@@ -135,6 +135,12 @@ properties:
         maximum: 1
         default: 0.6
         description: global registration share of SfM points on the TLS surface
+      global_min_overlap:
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.75
+        description: global registration share of the SfM height-map cells a placement must find TLS points in
       min_inlier_share:
         type: number
         minimum: 0

@@ -50,6 +50,9 @@ register:
   icp_fine_voxel_spacings: 3.0   # finest thinned ICP voxel / s
   icp_max_dist_residuals: 3.0    # initial correspondence distance / r
   global_min_fitness: 0.6        # global registration: share of SfM points on the TLS surface
+  global_min_overlap: 0.75       # global registration: share of the SfM height-map cells a
+                                 #   placement must find TLS in (photographs also see ground
+                                 #   the scanner did not)
   min_inlier_share: 0.3          # ICP inlier share below this -> degraded (unguided fallback)
   min_share_below_half_spacing: 0.6  # ICP inlier residuals under max(s, GSD)/2 below this
                                  #   share -> degraded

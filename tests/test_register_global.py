@@ -132,6 +132,45 @@ def test_site_without_gps_registers_globally(site, tmp_path, caplog):
     assert tr["method"] == "global" and tr["degraded"] is False
 
 
+def test_scan_missing_the_top_of_the_slope_registers_without_positions(site, tmp_path):
+    """The photographs see the whole slope, the scan misses its top 30 % (a scanner at the
+    toe): without positions the global registration must place a model of which the TLS
+    covers only part. With the default ``global_min_overlap`` (0.75) the cameras come within
+    0.10 m of the truth; asking 90 % of the model's cells to hold TLS points (the earlier
+    default) finds no consensus and the site would fall back to unguided."""
+    from jointmap.io import read_cloud
+
+    xyz = read_cloud(site["cloud"]).xyz
+    write_cloud(tmp_path / "toe.laz", xyz[xyz[:, 2] < np.quantile(xyz[:, 2], 0.7)])
+    m = register_stage(site["sfm"], tmp_path / "toe.laz", tmp_path / "reg",
+                       truth_cameras=site["truth_cameras"], config={})  # fmt: skip
+    assert m["method"] == "global" and not m["degraded"], m["degraded_reason"]
+    assert m["centre_rmse_m"] < 0.10
+    strict = register_stage(site["sfm"], tmp_path / "toe.laz", tmp_path / "reg90",
+                            truth_cameras=site["truth_cameras"],
+                            config={"global_min_overlap": 0.9})  # fmt: skip
+    assert strict["degraded"]
+
+
+def test_no_global_placement_is_a_degraded_registration(site, tmp_path, monkeypatch):
+    """Without positions, where the global registration finds no placement of the SfM model
+    at all (it raises, as on a model that sees much the scan does not), the register stage
+    writes a degraded registration with that reason and every camera unregistered, and
+    raises nothing."""
+    import jointmap.register.global_reg as global_reg
+
+    def no_placement(*args, **kwargs):
+        raise ValueError("global registration: the SfM cloud does not fit inside the TLS cloud")
+
+    monkeypatch.setattr(global_reg, "global_registration", no_placement)
+    m = register_stage(site["sfm"], site["cloud"], tmp_path / "reg", config={})
+    assert m["method"] == "global" and m["degraded"] and m["fallback"] == "unguided"
+    assert "sparse.laz: global registration: the SfM cloud does not fit" in m["degraded_reason"]
+    cams = read_table(tmp_path / "reg" / "cameras_world.parquet")
+    assert len(cams) and not cams["registered"].any()
+    assert json.loads((tmp_path / "reg" / "metrics.json").read_text())["degraded"] is True
+
+
 def test_bad_registration_is_flagged_and_roi_falls_back(site, tmp_path, caplog):
     """A TLS cloud that is no surface (random points): the ICP residuals do not fall under
     half the TLS spacing -> degraded registration -> the roi stage writes no ROIs, flagged

@@ -89,6 +89,7 @@ DEFAULTS = {
     "icp_min_points": 300,
     "global_cell_extent": 0.02,  # global-registration height-map cell / TLS in-plane spread
     "global_min_fitness": 0.6,  # share of SfM points on the TLS for a global consensus
+    "global_min_overlap": 0.75,  # share of the SfM height-map cells the TLS must cover
     "min_inlier_share": 0.3,  # ICP inlier share below this -> degraded (unguided fallback)
     "min_share_below_half_spacing": 0.6,  # residuals under s / 2 (Table 1: 92 %); random ~0.5
     "seed": 0,
@@ -320,12 +321,19 @@ def register_stage(
     if T_init is None and len(sparse.xyz) >= 20:
         from jointmap.register.global_reg import global_registration
 
-        g = global_registration(
-            sparse.xyz, _subsample(tls_all, 400_000, seed),
-            cameras=reg[["x", "y", "z"]].to_numpy(float), target_spacing=spacing,
-            cell_extent=float(cfg["global_cell_extent"]),
-            min_fitness=float(cfg["global_min_fitness"]),
-        )  # fmt: skip
+        metrics["method"] = "global"
+        try:
+            g = global_registration(
+                sparse.xyz, _subsample(tls_all, 400_000, seed),
+                cameras=reg[["x", "y", "z"]].to_numpy(float), target_spacing=spacing,
+                cell_extent=float(cfg["global_cell_extent"]),
+                min_fitness=float(cfg["global_min_fitness"]),
+                min_overlap=float(cfg["global_min_overlap"]),
+            )  # fmt: skip
+        except ValueError as exc:  # no hypothesis at all: nothing to refine
+            reasons.append(f"{sfm_dir / 'sparse.laz'}: {exc}")
+            return _degraded_output(out, images, cams_tab, metrics, reasons, sfm_dir,
+                                    cloud_path, cfg, t0)  # fmt: skip
         T_init, init_residual = g.transform, g.distance_m
         metrics.update(method="global", global_fitness=g.fitness, global_rmse_m=g.rmse_m,
                        global_scale_guess=g.scale_guess, global_cell_m=g.voxel_m,
