@@ -261,9 +261,10 @@ def image_path(site: Site, work: Path, threads: int, reuse_sfm: bool = False) ->
     t2, c2 = time.perf_counter(), time.process_time()
     cams = cameras_from_table(read_table(work / "register" / "cameras_world.parquet"))
     det = read_yolo_labels(photos / "labels", photos / "images")
+    truth_cams = cameras_from_table(pd.read_csv(photos / "truth" / "cameras.csv"))
     return {
         "cams": {} if m.get("degraded") else cams,
-        "truth_cams": cameras_from_table(pd.read_csv(photos / "truth" / "cameras.csv")),
+        "truth_cams": truth_cams,
         "det": det,
         "roi_cfg": cfg.get("roi", {}),
         "stats": {
@@ -275,11 +276,34 @@ def image_path(site: Site, work: Path, threads: int, reuse_sfm: bool = False) ->
             "sfm_points": s.metrics.get("n_points"),
             "centre_err_m": m.get("centre_rmse_m"),
             "icp_inlier_rmse_mm": 1000 * m.get("point_to_plane_rmse_m", np.nan),
+            "proj_offset_px": projection_offset_px(site.xyz, cams, truth_cams),
             "register_degraded": bool(m.get("degraded")),
             "degraded_reason": m.get("degraded_reason", ""),
             "n_boxes": len(det),
         },
     }
+
+
+def projection_offset_px(xyz: np.ndarray, cams, truth_cams, n_max: int = 20_000) -> float:
+    """Median over the registered cameras of the median pixel distance between the cloud's
+    points projected through the registered and through the true camera (points inside the
+    true frame; at most ``n_max`` points): how far the back-projected ROIs sit from where
+    they belong. NaN without cameras."""
+    from jointmap.roi.project import project_points
+
+    pts = xyz[:: max(1, len(xyz) // n_max)]
+    per_cam = []
+    for name, cam in cams.items():
+        t = truth_cams.get(name)
+        if t is None:
+            continue
+        uv_t, _ = project_points(t, pts)
+        uv_r, _ = project_points(cam, pts)
+        u, v = uv_t[:, 0], uv_t[:, 1]
+        inside = (u >= 0) & (u < t.width) & (v >= 0) & (v < t.height) & np.isfinite(uv_r[:, 0])
+        if inside.any():
+            per_cam.append(float(np.median(np.linalg.norm(uv_r[inside] - uv_t[inside], axis=1))))
+    return float(np.median(per_cam)) if per_cam else float("nan")
 
 
 def back_project(site: Site, cams, det: pd.DataFrame, roi_cfg) -> tuple[list, dict]:
@@ -540,7 +564,10 @@ def main(argv=None) -> int:
         "perfect ROI would hold; speedup_bound = 1 / set_facet_share, the speed-up of such "
         "ROIs if segmentation work scaled with the ROI points (it scales a little slower). "
         "Guided planes grow beyond the ROIs "
-        "(segment.roi_grow) except in the 'not grown' mode. boxed_share_of_seen: share of "
+        "(segment.roi_grow) except in the 'not grown' mode. proj_offset_px: median over the "
+        "cameras of the median pixel distance between the cloud's points projected through "
+        "the registered and the true camera (how far the ROIs sit from where they belong). "
+        "boxed_share_of_seen: share of "
         "the points some registered camera sees that lie in a box (roi coverage); "
         "detect_*_s: the shipped detector on the photographs (detector modes).",
         "",

@@ -39,3 +39,17 @@ def test_facets_in_view_counts_points_inside_any_frame(bench):
     got = bench.facets_in_view(fid, xyz, {"a": cam, "b": cam2})
     assert got.tolist() == [0, 2, 5]
     assert bench.facets_in_view(fid, xyz, {"a": cam}, min_share=0.2).tolist() == [0, 2, 3]
+
+
+def test_projection_offset_is_the_pixel_shift_of_a_moved_camera(bench):
+    """A camera at the origin looking along +z (f 100 px) and the same camera moved 0.1 m
+    along x: points at depth 5 m shift by 100 x 0.1 / 5 = 2 px, by hand; the points behind
+    the camera or outside the true frame do not count; no cameras give NaN."""
+    cam = Camera(np.eye(3), np.zeros(3), 100.0, 100.0, 50.0, 40.0, 100, 80)
+    moved = Camera(np.eye(3), np.array([-0.1, 0.0, 0.0]), 100.0, 100.0, 50.0, 40.0, 100, 80)
+    xyz = np.array([[0.0, 0.0, 5.0], [0.5, 0.5, 5.0], [-0.5, 0.2, 5.0], [0.0, 0.0, -5.0],
+                    [40.0, 0.0, 5.0]])  # fmt: skip
+    got = bench.projection_offset_px(xyz, {"a": moved}, {"a": cam})
+    assert got == pytest.approx(2.0)
+    assert bench.projection_offset_px(xyz, {"a": cam}, {"a": cam}) == pytest.approx(0.0)
+    assert np.isnan(bench.projection_offset_px(xyz, {}, {"a": cam}))
