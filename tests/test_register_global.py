@@ -272,3 +272,25 @@ def test_no_detection_boxes_fall_back_to_unguided(tmp_path, caplog):
     planes = read_table(tmp_path / "planes.parquet")
     big = planes.sort_values("n_points", ascending=False).head(2)
     assert sorted(np.round(big["dip"].to_numpy())) == pytest.approx([30, 70], abs=2)
+
+
+def test_positions_in_another_frame_fall_back_to_the_global_registration(site, tmp_path):
+    """A poses file whose positions are 100 km off (another frame or zone): the GNSS
+    similarity puts the model far from the scan, so that alignment is degraded; with
+    ``method: auto`` the register stage then registers from the geometry alone, camera
+    centres within 0.10 m of the truth, and keeps the GNSS attempt's reason."""
+    poses = pd.read_csv(site["poses"])
+    poses["x"] += 100_000.0
+    poses.to_csv(tmp_path / "poses.csv", index=False)
+    kw = {"poses_csv": tmp_path / "poses.csv", "truth_cameras": site["truth_cameras"]}
+    m = register_stage(site["sfm"], site["cloud"], tmp_path / "reg", config={}, **kw)
+    assert m["method"] == "global" and not m["degraded"], m["degraded_reason"]
+    assert "does not overlap" in m["gnss_attempt_reason"]
+    assert m["centre_rmse_m"] < 0.10
+    saved = json.loads((tmp_path / "reg" / "metrics.json").read_text())
+    assert saved["method"] == "global"
+    assert saved["gnss_attempt_reason"] == m["gnss_attempt_reason"]
+    # method gnss: no second chance, the result stays degraded
+    strict = register_stage(site["sfm"], site["cloud"], tmp_path / "r2",
+                            config={"method": "gnss"}, **kw)  # fmt: skip
+    assert strict["method"] == "gnss" and strict["degraded"]

@@ -232,6 +232,38 @@ def register_stage(
 ) -> dict:
     """Register an SfM model (``sfm/``) to the TLS cloud; returns the metrics dict.
 
+    With ``method: auto``, a GNSS alignment that ends degraded (positions in another frame,
+    far off, or an ICP that fails from them) is followed by a global registration from the
+    geometry alone, which replaces it where it is trusted; the GNSS attempt's reason stays
+    in the metrics (``gnss_attempt_reason``). See :func:`_register_once` for the rest.
+    """
+    c_in = dict(config or {})
+    flat = dict(c_in.get("register", c_in))
+    kw = {"poses_csv": poses_csv, "image_dir": image_dir, "truth_cameras": truth_cameras}
+    m = _register_once(sfm_dir, cloud_path, out_dir, config=flat, **kw)
+    retry = m.get("method") == "gnss" and not m.get("sfm_degraded")
+    if m.get("degraded") and flat.get("method", DEFAULTS["method"]) == "auto" and retry:
+        logger.warning("register: the GNSS alignment is degraded (%s): trying the global "
+                       "registration from the geometry alone", m["degraded_reason"])  # fmt: skip
+        m = _register_once(sfm_dir, cloud_path, out_dir, config={**flat, "method": "global"},
+                           extra_metrics={"gnss_attempt_reason": m["degraded_reason"]},
+                           **kw)  # fmt: skip
+    return m
+
+
+def _register_once(
+    sfm_dir: str | os.PathLike,
+    cloud_path: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    poses_csv: str | os.PathLike | None = None,
+    image_dir: str | os.PathLike | None = None,
+    truth_cameras: str | os.PathLike | None = None,
+    config: Mapping | None = None,
+    extra_metrics: Mapping | None = None,
+) -> dict:
+    """One registration of an SfM model (``sfm/``) to the TLS cloud; the metrics dict.
+
     Initial alignment (``method``): ``gnss`` — a robust similarity of the SfM camera centres
     to their positions from ``poses_csv`` (image,x,y,z, cloud CRS), else the EXIF GPS of the
     images in ``image_dir`` (pyproj); ``global`` — FPFH + RANSAC of the sparse cloud to the
@@ -278,10 +310,12 @@ def register_stage(
     tls_all = cloud.xyz - origin
     tree_all = cKDTree(tls_all)
     spacing = _median_spacing(tree_all, tls_all, seed=seed)
-    metrics: dict = {"method": "none", "degraded": False, "degraded_reason": ""}
+    metrics: dict = {"method": "none", "degraded": False, "degraded_reason": "",
+                     **dict(extra_metrics or {})}  # fmt: skip
     reasons: list[str] = []
     if sfm_metrics.get("degraded"):
         reasons.append(f"SfM degraded ({sfm_metrics.get('degraded_reason') or 'few images'})")
+        metrics["sfm_degraded"] = True
 
     # (a) initial alignment: GNSS similarity, or global registration
     gnss, source = _positions(reg, poses_csv, image_dir, cloud.crs_wkt)
