@@ -252,17 +252,10 @@ def register_stage(
 
 
 def _register_once(
-    sfm_dir: str | os.PathLike,
-    cloud_path: str | os.PathLike,
-    out_dir: str | os.PathLike,
-    *,
-    poses_csv: str | os.PathLike | None = None,
-    image_dir: str | os.PathLike | None = None,
-    truth_cameras: str | os.PathLike | None = None,
-    config: Mapping | None = None,
-    extra_metrics: Mapping | None = None,
+    sfm_dir, cloud_path, out_dir, *, config: Mapping, extra_metrics=None, **paths
 ) -> dict:
     """One registration of an SfM model (``sfm/``) to the TLS cloud; the metrics dict.
+    ``paths``: ``poses_csv``, ``image_dir``, ``truth_cameras`` (each may be None).
 
     Initial alignment (``method``): ``gnss`` — a robust similarity of the SfM camera centres
     to their positions from ``poses_csv`` (image,x,y,z, cloud CRS), else the EXIF GPS of the
@@ -282,6 +275,8 @@ def _register_once(
     ``method: gnss`` without 3 positioned cameras raises :class:`InputError`.
     """
     t0 = time.perf_counter()
+    poses_csv, image_dir = paths.get("poses_csv"), paths.get("image_dir")
+    truth_cameras = paths.get("truth_cameras")
     cfg = dict(DEFAULTS)
     c_in = dict(config or {})
     cfg.update({k: v for k, v in dict(c_in.get("register", c_in)).items() if k in DEFAULTS})
