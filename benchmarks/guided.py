@@ -308,9 +308,9 @@ def projection_offset_px(xyz: np.ndarray, cams, truth_cams, n_max: int = 20_000)
 
 def back_project(site: Site, cams, det: pd.DataFrame, roi_cfg) -> tuple[list, dict]:
     """ROIs (index arrays into ``site.xyz``) from the boxes; roi wall / CPU seconds."""
-    from jointmap.roi.backproject import rois_from_boxes
+    from jointmap.roi.backproject import ROI_OPTIONS, rois_from_boxes
 
-    keys = ("margin_frac", "min_points", "merge_overlap", "min_view_share", "unseen_roi")
+    keys = ROI_OPTIONS
     t0, c0 = time.perf_counter(), time.process_time()
     res = rois_from_boxes(
         site.xyz, cams, det, spacing_m=site.spacing, **{k: roi_cfg[k] for k in keys if k in roi_cfg}

@@ -30,10 +30,12 @@ from jointmap.roi.project import BlockGrid, Camera, project_points, visible_mask
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["RoiResult", "rois_from_boxes", "UNSEEN_SOURCE"]
+__all__ = ["RoiResult", "rois_from_boxes", "ROI_OPTIONS", "UNSEEN_SOURCE"]
 
 #: ``source_boxes`` of the ROI of the points no registered camera sees (``unseen_roi``).
 UNSEEN_SOURCE = "unseen"
+#: the keys of the ``roi`` config section that :func:`rois_from_boxes` takes
+ROI_OPTIONS = ("margin_frac", "min_points", "merge_overlap", "min_view_share", "unseen_roi")
 
 #: Visible points are binned on tiles of this many pixels to find each box's points.
 TILE_PX = 32

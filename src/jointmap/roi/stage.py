@@ -11,7 +11,7 @@ import pandas as pd
 from jointmap.detect.yolo_labels import read_yolo_labels
 from jointmap.errors import InputError
 from jointmap.io import read_cloud, read_provenance, read_table, write_table
-from jointmap.roi.backproject import RoiResult, _empty, rois_from_boxes
+from jointmap.roi.backproject import ROI_OPTIONS, RoiResult, _empty, rois_from_boxes
 from jointmap.roi.project import Camera, quat2rotmat
 
 logger = logging.getLogger(__name__)
@@ -128,10 +128,9 @@ def roi_stage(
         keep = np.asarray(cloud.dims["outlier"]) == 0
     idx = np.flatnonzero(keep)
     pid = np.asarray(cloud.dims.get("point_id", np.arange(len(cloud.xyz))), np.uint64)
-    keys = ("margin_frac", "min_points", "merge_overlap", "min_view_share", "unseen_roi")
     res = rois_from_boxes(
         cloud.xyz[idx], cams, det, spacing_m=spacing, point_ids=pid[idx],
-        **{k: cfg[k] for k in keys},
+        **{k: cfg[k] for k in ROI_OPTIONS},
     )  # fmt: skip
     boxed = res.coverage.get("boxed_share_of_seen", float("nan"))
     if min_boxed > 0 and np.isfinite(boxed) and boxed < min_boxed:
