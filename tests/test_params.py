@@ -14,6 +14,7 @@ from jointmap.params.trace import (
     hull_area_m2,
     plane_frame,
     project_to_plane,
+    trace_and_hull_area,
     trace_length_m,
 )
 from jointmap.segment import SegmentConfig, segment_cloud
@@ -225,3 +226,16 @@ def test_joint_pole_weights_count_each_joint_once():
     c = np.array([[0, 0, 0.0], [4, 0, 0.005], [0, 0, 1.0]])
     w = joint_pole_weights(n, c, np.full(3, 0.005), np.full(3, 2.0), max_angle_deg=8.0)
     np.testing.assert_allclose(w, [0.5, 0.5, 1.0])
+
+
+def test_footprint_cells_raster_and_sparse_paths_and_shared_hull():
+    # 3 occupied 0.1 m cells (the compact raster path) ...
+    uv = np.array([[0.01, 0.01], [0.05, 0.02], [0.15, 0.01], [0.31, 0.12]])
+    assert footprint_area_m2(uv, cell_m=0.1) == pytest.approx(3 * 0.01)
+    # ... and 2 cells 1 km apart in 1 mm cells (10^12 raster cells: the sort path)
+    far = np.array([[0.0, 0.0], [1000.0, 1000.0]])
+    assert footprint_area_m2(far, cell_m=0.001) == pytest.approx(2e-6)
+    sq = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0], [1.0, 0.5]])
+    trace, area = trace_and_hull_area(sq)
+    assert trace == pytest.approx(np.sqrt(5.0)) and area == pytest.approx(2.0)
+    assert (trace, area) == (trace_length_m(sq), hull_area_m2(sq))

@@ -17,6 +17,7 @@ __all__ = [
     "face_trace_length_m",
     "footprint_area_m2",
     "hull_area_m2",
+    "trace_and_hull_area",
 ]
 
 
@@ -100,7 +101,19 @@ def trace_length_m(uv_m: np.ndarray) -> float:
     uv = np.asarray(uv_m, dtype=np.float64)
     if len(uv) < 2:
         return float("nan")
+    return _diameter(uv, _hull(uv))
+
+
+def trace_and_hull_area(uv_m: np.ndarray) -> tuple[float, float]:
+    """(:func:`trace_length_m`, :func:`hull_area_m2`) of the same points from one hull."""
+    uv = np.asarray(uv_m, dtype=np.float64)
     h = _hull(uv)
+    trace = _diameter(uv, h) if len(uv) >= 2 else float("nan")
+    return trace, float(h.volume) if h is not None else float("nan")
+
+
+def _diameter(uv: np.ndarray, h: ConvexHull | None) -> float:
+    """Largest distance between hull vertices (the two extreme u points without a hull)."""
     v = uv[h.vertices] if h is not None else uv[[np.argmin(uv[:, 0]), np.argmax(uv[:, 0])]]
     if len(v) > 3000:
         v = v[np.linspace(0, len(v) - 1, 3000).astype(int)]
@@ -167,5 +180,10 @@ def footprint_area_m2(uv_m: np.ndarray, *, cell_m: float) -> float:
     if len(uv) == 0:
         return 0.0
     ij = np.floor((uv - uv.min(axis=0)) / cell_m).astype(np.int64)
-    key = ij[:, 0] * (ij[:, 1].max() + 1) + ij[:, 1]
+    n_v = int(ij[:, 1].max()) + 1
+    key = ij[:, 0] * n_v + ij[:, 1]
+    if (int(ij[:, 0].max()) + 1) * n_v <= 4 * len(uv) + 1_000_000:
+        occupied = np.zeros(int(key.max()) + 1, bool)  # a raster: no sort
+        occupied[key] = True
+        return float(np.count_nonzero(occupied) * cell_m**2)
     return float(len(np.unique(key)) * cell_m**2)

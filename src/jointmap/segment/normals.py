@@ -14,6 +14,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from jointmap.params.orientation import orient_upward
+from jointmap.segment.groups import CellGrid
 from jointmap.segment.keys import unique_inverse_counts
 
 __all__ = [
@@ -85,7 +86,9 @@ def median_spacing_m(
     return float(np.median(nn)) if len(nn) else float("nan")
 
 
-def voxel_downsample(xyz: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def voxel_downsample(
+    xyz: np.ndarray, voxel_m: float, *, hashed: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Replace the points of each occupied voxel by their centroid.
 
     Parameters
@@ -94,6 +97,9 @@ def voxel_downsample(xyz: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.nd
         Coordinates, metres.
     voxel_m : float
         Voxel edge length, metres (> 0).
+    hashed : bool
+        Group the voxel keys by hashing (:func:`jointmap.segment.keys.unique_inverse_counts`),
+        faster where voxels hold many points; the same result as the sort.
 
     Returns
     -------
@@ -109,18 +115,24 @@ def voxel_downsample(xyz: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.nd
         raise ValueError(f"voxel_m must be > 0, got {voxel_m}")
     if len(xyz) == 0:
         return np.empty((0, 3)), np.empty(0, np.int64), np.empty(0, np.int64)
-    lo = xyz.min(axis=0)
-    ijk = np.floor((xyz - lo) / voxel_m).astype(np.int64)
-    dims = ijk.max(axis=0) + 1
-    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    key = _voxel_keys(xyz, voxel_m)
     # a sort, not a hash: at the unenlarged voxel most keys are distinct, where the
     # sort is faster (spatially ordered input); see jointmap.segment.keys
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
+    if hashed:
+        _, inverse, counts = unique_inverse_counts(key)
+    else:
+        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+        inverse = inverse.ravel()
     cen = np.empty((len(counts), 3))
     for a in range(3):
         cen[:, a] = np.bincount(inverse, weights=xyz[:, a], minlength=len(counts)) / counts
     return cen, inverse, counts
+
+
+def _voxel_keys(xyz: np.ndarray, voxel_m: float) -> np.ndarray:
+    """Voxel number of each point: (i x D1 + j) x D2 + k of its voxel (i, j, k) =
+    floor((x - min) / voxel_m), D the voxels per axis."""
+    return CellGrid(xyz, voxel_m).keys()
 
 
 @dataclass(frozen=True)
@@ -155,7 +167,15 @@ def working_set(
     voxel = voxel_spacings * spacing_m
     per_voxel = 1.0
     for it in range(6):
-        w, inv, cnt = voxel_downsample(xyz, voxel)
+        if it == 0 and len(xyz) > max_points and it < 5:
+            # only the number of voxels matters where the cap will enlarge them
+            n_vox = len(np.unique(_voxel_keys(_check_xyz(xyz), voxel)))
+            per_voxel = len(xyz) / max(n_vox, 1)
+            if n_vox > max_points:
+                voxel *= 1.05 * np.sqrt(n_vox / max_points)
+                continue
+        # enlarged voxels hold many points each: hashing groups them faster than a sort
+        w, inv, cnt = voxel_downsample(xyz, voxel, hashed=it > 0)
         if it == 0:
             per_voxel = len(xyz) / max(len(w), 1)
         if len(w) <= max_points:

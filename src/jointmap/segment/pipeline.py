@@ -61,10 +61,10 @@ from jointmap.params.spacing import (
 from jointmap.params.trace import (
     face_trace_length_m,
     footprint_area_m2,
-    hull_area_m2,
     project_to_plane,
-    trace_length_m,
+    trace_and_hull_area,
 )
+from jointmap.segment import groups
 from jointmap.segment.normals import (
     local_geometry,
     median_spacing_m,
@@ -630,28 +630,14 @@ def _empty_frame(cols: dict) -> pd.DataFrame:
 
 
 def _robust_sigma(res: np.ndarray, lab: np.ndarray, n_lab: int) -> np.ndarray:
-    """1.4826 x median |res| per label (labels >= 0)."""
-    out = np.full(n_lab, np.nan)
+    """1.4826 x median |res| per label (labels >= 0; NaN for empty labels)."""
     sel = lab >= 0
-    if not sel.any():
-        return out
-    order = np.argsort(lab[sel], kind="stable")
-    ls = lab[sel][order]
-    rs = np.abs(res[sel][order])
-    starts = np.searchsorted(ls, np.arange(n_lab))
-    ends = np.searchsorted(ls, np.arange(n_lab), side="right")
-    for i in range(n_lab):
-        if ends[i] > starts[i]:
-            out[i] = 1.4826 * np.median(rs[starts[i] : ends[i]])
-    return out
+    return 1.4826 * groups.group_median(np.abs(res[sel]), lab[sel], n_lab)
 
 
 def _point_plane_res(p: np.ndarray, lab: np.ndarray, n: np.ndarray, d: np.ndarray) -> np.ndarray:
-    res = np.full(len(p), np.inf)
-    sel = lab >= 0
-    ls = lab[sel]
-    res[sel] = np.abs(np.einsum("ij,ij->i", p[sel], n[ls]) + d[ls])
-    return res
+    """|n . p + d| of each point to its plane ``lab`` (inf where lab < 0)."""
+    return groups.plane_residuals(p, lab, n, d)
 
 
 def _quadric_terms(c: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1252,7 +1238,7 @@ def segment_cloud(
             "too_few_points",
             f"{len(act)} valid points to segment, need at least min_points={cfg.min_points}",
         )
-    origin = np.median(xyz[act], axis=0)
+    origin = np.array([np.median(xyz[act, a]) for a in range(3)])  # per column: faster
     flags["origin"] = origin.tolist()
     p = xyz[act] - origin
     # ---- degenerate geometry ---------------------------------------------------------
@@ -1758,11 +1744,8 @@ def _with_parents(parent, *per_plane):
 
 def _points_of_planes(p, lab, roi_act, n_pl):
     """(points, roi ids) of planes 0 .. n_pl - 1 in turn, each plane's rows in input order."""
-    order = np.argsort(lab, kind="stable")
-    ls = lab[order]
-    starts = np.searchsorted(ls, np.arange(n_pl))
-    ends = np.searchsorted(ls, np.arange(n_pl), side="right")
-    for s, e in zip(starts, ends, strict=True):
+    order, starts = groups.label_order(lab, n_pl)
+    for s, e in zip(starts[:-1], starts[1:], strict=True):
         idx = order[s:e]
         yield p[idx], roi_act[idx]
 
@@ -1798,12 +1781,11 @@ def _plane_table(
             logger.info("parameters of plane %d / %d", i, n_pl)
         xyz_list.append(q if len(q) <= 20000 else q[:: len(q) // 20000 + 1])
         uv, wres = project_to_plane(q, pn[i], cen[i])
-        cols["trace_length_m"][i] = trace_length_m(uv)
+        cols["trace_length_m"][i], ha = trace_and_hull_area(uv)
         if slope_n is not None:
             cols["trace_face_length_m"][i] = face_trace_length_m(q, pn[i], slope_n)
         area = footprint_area_m2(uv, cell_m=cfg.area_cell_spacings * sp)
         cols["area_m2"][i] = area
-        ha = hull_area_m2(uv)
         cols["persistence"][i] = min(area / ha, 1.0) if ha > 0 else np.nan
         cols["roughness_rms_mm"][i] = 1000.0 * local_rms_m(
             uv, wres, window_m=cfg.roughness_window_m

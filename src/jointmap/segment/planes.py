@@ -16,6 +16,8 @@ from scipy.spatial import cKDTree
 
 from jointmap.params.orientation import orient_upward
 from jointmap.params.roughness import local_rms_m
+from jointmap.segment import groups
+from jointmap.segment.groups import group_cov
 from jointmap.segment.keys import unique_inverse_counts
 from jointmap.segment.normals import voxel_downsample
 
@@ -489,21 +491,14 @@ def drop_stray_parts(
     cell = np.full(len(on), float(cell_m))
     if cell_scale is not None:
         sc = np.maximum(np.nan_to_num(np.asarray(cell_scale, float)[on], nan=1.0), 1.0)
-        o = np.lexsort((sc, lab[on]))
-        ls = lab[on][o]
-        lo = np.searchsorted(ls, np.arange(n_planes))
-        hi = np.searchsorted(ls, np.arange(n_planes), side="right")
-        has = hi > lo
-        q = np.ones(n_planes)
-        pick = lo[has] + np.floor(0.99 * (hi[has] - lo[has] - 1)).astype(np.int64)
-        q[has] = sc[o][pick]
+        q = np.nan_to_num(groups.group_kth(sc, lab[on], n_planes, 0.99), nan=1.0)
         cell = cell_m * q[lab[on]]
-    ijk = np.floor((xyz_m[on] - xyz_m[on].min(axis=0)) / cell[:, None]).astype(np.int64) + 1
-    dims = ijk.max(axis=0) + 2
+    grid = groups.CellGrid(xyz_m, cell, on)
+    dims = grid.dims + 2  # padding of one cell on every side
     if float(n_planes) * float(np.prod(dims.astype(float))) >= 2.0**62:
         logger.warning("drop_stray_parts: grid too large for int64 keys; skipped")
         return lab
-    key = ((lab[on] * dims[0] + ijk[:, 0]) * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    key = grid.keys(lab[on], pad=1)
     cells, inv, cnt = unique_inverse_counts(key)
     rows, cols = [], []
     # the 13 "forward" neighbours of the 26 (the linear offset is positive); padding of
@@ -581,21 +576,19 @@ def split_disconnected(
     none = np.zeros(0, np.int64)
     if len(on) == 0 or n_planes == 0 or not (radius_m > 0 and cell_m > 0):
         return lab, none
-    q = xyz_m[on]
-    ijk = np.floor((q - q.min(axis=0)) / cell_m).astype(np.int64)
-    dims = ijk.max(axis=0) + 1
-    if float(n_planes) * float(np.prod(dims.astype(float))) >= 2.0**62:
+    grid = groups.CellGrid(xyz_m, cell_m, on)
+    if float(n_planes) * float(np.prod(grid.dims.astype(float))) >= 2.0**62:
         logger.warning("split_disconnected: grid too large for int64 keys; skipped")
         return lab, none
-    key = ((lab[on] * dims[0] + ijk[:, 0]) * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    _, first, inv = np.unique(key, return_index=True, return_inverse=True)
-    inv = inv.ravel()
-    rep = q[first]
+    key = grid.keys(lab[on])
+    ukey, inv, _ = unique_inverse_counts(key)
+    first = groups.group_first(inv, len(ukey))
+    rep = xyz_m[on[first]]
     rep_lab = lab[on][first]
     sc = np.ones(len(rep))
     if scale is not None:
         s = np.maximum(np.nan_to_num(np.asarray(scale, float)[on], nan=1.0), 1.0)
-        np.maximum.at(sc, inv, s)
+        sc = groups.group_max(s, inv, sc)
     kk = min(k + 1, len(rep))
     if kk < 2:
         return lab, none
@@ -680,26 +673,6 @@ def touching_pairs(label: np.ndarray, ei: np.ndarray, ej: np.ndarray) -> np.ndar
     return np.unique(p, axis=0)
 
 
-def _group_cov(
-    xyz_m: np.ndarray, label: np.ndarray, n_labels: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Point count, centroid and covariance (population) of each labelled group (-1 ignored)."""
-    sel = label >= 0
-    lab = label[sel]
-    p = xyz_m[sel]
-    cnt = np.bincount(lab, minlength=n_labels).astype(np.float64)
-    safe = np.maximum(cnt, 1)
-    cen = np.stack([np.bincount(lab, p[:, a], n_labels) / safe for a in range(3)], axis=1)
-    q = p - cen[lab]
-    cov = np.empty((n_labels, 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            v = np.bincount(lab, q[:, a] * q[:, b], n_labels) / safe
-            cov[:, a, b] = v
-            cov[:, b, a] = v
-    return cnt, cen, cov
-
-
 def same_label_scatter_m(
     xyz_m: np.ndarray, knn_idx: np.ndarray, label: np.ndarray, *, min_neighbours: int = 6
 ) -> np.ndarray:
@@ -746,16 +719,13 @@ def same_label_scatter_m(
 
 
 def group_median(values: np.ndarray, label: np.ndarray, n_labels: int) -> np.ndarray:
-    """Median of ``values`` per label 0 .. n_labels - 1 (-1 ignored; NaN for empty labels)."""
+    """Median of ``values`` per label 0 .. n_labels - 1 (-1 ignored; NaN for empty labels;
+    non-finite values sort last, as ``np.sort`` places NaN)."""
     sel = label >= 0
     lab, v = label[sel], values[sel]
-    if len(v) and np.isfinite(v).all():
-        # one float sort instead of a two-key lexsort (3-4x faster): groups are separated
-        # by more than the value range, so the order is by label, then by value
-        lo, span = float(v.min()), float(v.max() - v.min())
-        order = np.argsort(lab * (2.0 * span + 1.0) + (v - lo))
-    else:
-        order = np.lexsort((v, lab))
+    if np.isfinite(v).all():
+        return groups.group_median(v, lab, n_labels)
+    order = np.lexsort((v, lab))
     vs = v[order]
     cnt = np.bincount(lab, minlength=n_labels)
     start = np.cumsum(cnt) - cnt
@@ -826,7 +796,7 @@ def relief_terms(xyz_m: np.ndarray, label: np.ndarray, n_labels: int, *, cell_m:
     if not cell_m > 0:
         raise ValueError(f"cell_m must be > 0, got {cell_m}")
     label = np.asarray(label, np.int64)
-    cnt, cen, cov = _group_cov(xyz_m, label, n_labels)
+    cnt, cen, cov = group_cov(xyz_m, label, n_labels)
     w, vec = np.linalg.eigh(cov)
     idx = np.flatnonzero(label >= 0)
     lab = label[idx]
@@ -899,9 +869,7 @@ def local_relief_m(
     top = int(max(label.max(initial=-1), np.max(planes, initial=-1))) + 1
     n_labels = top if n_labels is None else max(int(n_labels), top)
     out = np.full(n_labels, np.nan)
-    sel = np.flatnonzero(label >= 0)
-    order = sel[np.argsort(label[sel], kind="stable")]
-    starts = np.searchsorted(label[order], np.arange(n_labels + 1))
+    order, starts = groups.label_order(label, n_labels)
     for i in np.asarray(planes, np.int64):
         idx = order[starts[i] : starts[i + 1]]
         if len(idx) < 6:
@@ -935,7 +903,7 @@ def moments_fit(
         sqrt(lambda3), the RMS residual.
     count : (P,) ndarray
     """
-    cnt, cen, cov = _group_cov(xyz_m, label, n_labels)
+    cnt, cen, cov = group_cov(xyz_m, label, n_labels)
     w, vec = np.linalg.eigh(cov)
     nrm = vec[:, :, 0]
     bad = (cnt < 3) | ~(w[:, 1] > 1e-12 * np.maximum(w[:, 2], 1e-300))
