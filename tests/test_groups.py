@@ -85,3 +85,14 @@ def test_cell_grid_keys_match_numpy_form():
     np.testing.assert_array_equal(g1.keys(), [0, 0, 3, 8])  # (i x 3 + j) x 1 + k
     with pytest.raises(ValueError, match="> 0"):
         groups.CellGrid(pts, 0.0)
+
+
+def test_sorted_unique_hand_values_and_types():
+    from jointmap.arrays import sorted_unique
+
+    np.testing.assert_array_equal(sorted_unique(np.array([5, -1, 5, 3, -1, 9])), [-1, 3, 5, 9])
+    assert sorted_unique(np.zeros(0, np.int32)).dtype == np.int32
+    big = np.random.default_rng(2).integers(0, 1000, 100_000)
+    np.testing.assert_array_equal(sorted_unique(big), np.unique(big))
+    with pytest.raises(TypeError, match="integer"):
+        sorted_unique(np.array([0.5, np.nan]))

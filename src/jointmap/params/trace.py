@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from jointmap.arrays import sorted_unique
+
 __all__ = [
     "plane_frame",
     "project_to_plane",
@@ -186,4 +188,4 @@ def footprint_area_m2(uv_m: np.ndarray, *, cell_m: float) -> float:
         occupied = np.zeros(int(key.max()) + 1, bool)  # a raster: no sort
         occupied[key] = True
         return float(np.count_nonzero(occupied) * cell_m**2)
-    return float(len(np.unique(key)) * cell_m**2)
+    return float(len(sorted_unique(key)) * cell_m**2)

@@ -26,6 +26,7 @@ import pandas as pd
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
+from jointmap.arrays import sorted_unique
 from jointmap.roi.project import BlockGrid, Camera, project_points, visible_mask
 
 logger = logging.getLogger(__name__)
@@ -212,7 +213,7 @@ def rois_from_boxes(
             cand_points.append(sel)
             cand_boxes.append(label)
         if vote and boxed:
-            n_in[np.unique(np.concatenate(boxed))] += 1  # once per camera, however many boxes
+            n_in[sorted_unique(np.concatenate(boxed))] += 1  # once per camera, however many boxes
     if unseen_roi:  # the cameras without boxes saw their view too
         for image in sorted(set(cameras) - set(detections["image"])):
             seen[_visible(cameras[image], xyz, grid, spacing_m)[0]] = True

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from jointmap.arrays import sorted_unique
 from jointmap.params.orientation import orient_upward
 from jointmap.segment.groups import CellGrid
 from jointmap.segment.keys import unique_inverse_counts
@@ -169,7 +170,7 @@ def working_set(
     for it in range(6):
         if it == 0 and len(xyz) > max_points and it < 5:
             # only the number of voxels matters where the cap will enlarge them
-            n_vox = len(np.unique(_voxel_keys(_check_xyz(xyz), voxel)))
+            n_vox = len(sorted_unique(_voxel_keys(_check_xyz(xyz), voxel)))
             per_voxel = len(xyz) / max(n_vox, 1)
             if n_vox > max_points:
                 voxel *= 1.05 * np.sqrt(n_vox / max_points)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jointmap.arrays import sorted_unique
 from jointmap.errors import InputError
 from jointmap.io import (
     make_provenance,
@@ -83,7 +84,7 @@ def read_rois(members_path: str | Path, n_points: int) -> list[np.ndarray]:
     order = np.argsort(rid, kind="stable")
     rid, pid = rid[order], pid[order]
     ids, starts = np.unique(rid, return_index=True)
-    return [np.unique(chunk) for chunk in np.split(pid, starts[1:])] if len(ids) else []
+    return [sorted_unique(chunk) for chunk in np.split(pid, starts[1:])] if len(ids) else []
 
 
 def segment_stage(
@@ -136,7 +137,7 @@ def segment_stage(
         inv[idx] = np.arange(len(idx))
         rois = [inv[r][inv[r] >= 0] for r in rois_full]
         logger.info("segment: %d ROIs, %d member points", len(rois), sum(map(len, rois)))
-        n_active = int(np.unique(np.concatenate(rois)).size) if rois else 0
+        n_active = int(sorted_unique(np.concatenate(rois)).size) if rois else 0
         cfg = guided_config(cfg, n_active, len(idx))
 
     xyz = cloud.xyz if len(idx) == n else cloud.xyz[idx]  # no copy without outliers

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from jointmap.arrays import sorted_unique
 from jointmap.params.orientation import orient_upward
 from jointmap.segment.normals import median_spacing_m
 from jointmap.segment.pipeline import (
@@ -153,7 +154,7 @@ def _occupied_area_m2(xy: np.ndarray, n_cells: int = 256) -> tuple[float, np.nda
     cell = float(max(ext) / n_cells)
     ij = ((np.clip(xy, lo - cell, hi + cell) - lo) // cell).astype(np.int64) + 1
     nxc = int(ij[:, 0].max()) + 1
-    occ = np.unique(ij[:, 0] + nxc * ij[:, 1]).size
+    occ = sorted_unique(ij[:, 0] + nxc * ij[:, 1]).size
     return occ * cell * cell, lo, hi
 
 
@@ -374,7 +375,7 @@ def working_voxel_m(
             if not len(rows):
                 continue
             ijk = np.floor((p[rows] - lo) / voxel).astype(np.int64)
-            n_w += np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]).size
+            n_w += sorted_unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]).size
             del ijk
         if it == 0:
             n_first = n_w
