@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 from jointmap.roi import Camera, project_points, quat2rotmat, rois_from_boxes, visible_mask
+from jointmap.roi.project import project_rows
 
 UTM = np.array([500_000.0, 4_000_000.0, 100.0])
 DOWN = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])  # camera looking straight down
@@ -45,6 +46,19 @@ def test_projection_hand_values():
     # 2 m at 20 m depth with f = 1000 px -> 100 px; world +y is image up (v decreases)
     np.testing.assert_allclose(uv[:3], [[500, 500], [600, 500], [500, 400]])
     assert np.isnan(uv[3]).all() and depth[3] < 0  # behind the camera
+
+
+def test_project_rows_is_project_points_of_the_rows():
+    cam = Camera(**{**_camera([0, 0, 20]).__dict__, "k1": -0.05, "k2": 0.01})
+    pts = _grid(-15, 15, -15, 15, 0.0, 0.7)
+    pts = np.r_[pts, [UTM + [0, 0, 20.0]]]  # a point at the camera centre: depth 0
+    rows = np.arange(len(pts))[::3]
+    uv_r, d_r = project_rows(cam, pts, rows)
+    uv_p, d_p = project_points(cam, pts[rows])
+    np.testing.assert_array_equal(d_r, d_p)
+    np.testing.assert_array_equal(uv_r, uv_p)  # NaN where behind or beyond the fold
+    uv0, d0 = project_points(cam, pts[-1:])
+    assert d0[0] == 0.0 and np.isnan(uv0).all()
 
 
 def test_visibility_hides_points_under_an_overhang():

@@ -27,7 +27,7 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
 from jointmap.arrays import sorted_unique
-from jointmap.roi.project import BlockGrid, Camera, project_points, visible_mask
+from jointmap.roi.project import BlockGrid, Camera, project_rows, visible_mask
 
 logger = logging.getLogger(__name__)
 
@@ -110,9 +110,8 @@ def _visible(cam: Camera, xyz: np.ndarray, grid, spacing_m: float):
     """Indices of the points ``cam`` sees (z-buffer; only the blocks of ``grid`` that can
     fall in its view are projected, all points without a grid) and their pixels."""
     sub = grid.candidates(cam) if grid is not None else np.arange(len(xyz))
-    xs = xyz[sub] if grid is not None else xyz
-    uv, depth = project_points(cam, xs)
-    vis = visible_mask(cam, xs, spacing_m=spacing_m, uv=uv, depth=depth)
+    uv, depth = project_rows(cam, xyz, sub)
+    vis = visible_mask(cam, None, spacing_m=spacing_m, uv=uv, depth=depth)
     return sub[vis], uv[vis]
 
 
@@ -247,13 +246,14 @@ def rois_from_boxes(
         return RoiResult(res.rois, res.members, warnings + ["no ROI with enough points"], coverage)
 
     # candidate x point incidence; C = A A^T holds the pairwise intersections
-    rows = np.repeat(np.arange(len(cand_points)), [len(c) for c in cand_points])
+    # (each candidate's points are ascending and distinct: its CSR row as it is)
+    sizes = np.array([len(c) for c in cand_points])
     cols = np.concatenate(cand_points)
     a = sparse.csr_matrix(
-        (np.ones(len(cols), dtype=np.int32), (rows, cols)), shape=(len(cand_points), len(xyz))
+        (np.ones(len(cols), dtype=np.int32), cols, np.r_[0, np.cumsum(sizes)]),
+        shape=(len(cand_points), len(xyz)),
     )
     inter = (a @ a.T).tocoo()
-    sizes = np.array([len(c) for c in cand_points])
     # point-set IoU: nested boxes (a small joint inside a big box) and neighbours that merely
     # touch stay apart, the same joint seen from two viewpoints merges
     share = inter.data / (sizes[inter.row] + sizes[inter.col] - inter.data)

@@ -13,6 +13,7 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 logger = logging.getLogger(__name__)
 
@@ -102,33 +103,67 @@ def project_points(camera: Camera, xyz: np.ndarray) -> tuple[np.ndarray, np.ndar
     xyz = np.asarray(xyz, dtype=np.float64)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise ValueError(f"xyz must have shape (N, 3), got {xyz.shape}")
-    pc = _camera_coords(camera, xyz)
-    depth = pc[2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = pc[0] / depth
-        y = pc[1] / depth
-    behind = depth <= 0
-    if camera.k1 or camera.k2:
-        r2 = x * x + y * y
-        f = 1.0 + camera.k1 * r2 + camera.k2 * r2 * r2
-        x, y = x * f, y * f
-        fold = _fold_r2(camera.k1, camera.k2)
-        if fold is not None:  # beyond the fold the polynomial maps points back into view
-            behind |= r2 > fold
-    uv = np.empty((len(depth), 2))
-    uv[:, 0] = camera.fx * x + camera.cx
-    uv[:, 1] = camera.fy * y + camera.cy
-    uv[behind] = np.nan
-    return uv, depth
+    return project_rows(camera, xyz, None)
+
+
+def project_rows(
+    camera: Camera, xyz: np.ndarray, rows: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`project_points` of the points ``rows`` of ``xyz`` (all where None), without
+    gathering them first: camera coordinates ``R (X - C)``, the perspective division, the
+    radial distortion (points beyond its fold count as behind the camera) and the pixel
+    coordinates, point by point (so a point's result does not depend on which other points
+    are projected with it)."""
+    xyz = np.ascontiguousarray(xyz, dtype=np.float64)
+    rows = np.arange(len(xyz)) if rows is None else np.ascontiguousarray(rows, np.int64)
+    fold = _fold_r2(camera.k1, camera.k2) if (camera.k1 or camera.k2) else None
+    return _project(
+        xyz,
+        rows,
+        np.ascontiguousarray(camera.rotation, np.float64),
+        np.ascontiguousarray(camera.centre, np.float64),
+        np.array([camera.fx, camera.fy, camera.cx, camera.cy, camera.k1, camera.k2]),
+        bool(camera.k1 or camera.k2),
+        np.inf if fold is None else float(fold),
+    )
 
 
 def _camera_coords(camera: Camera, xyz: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Camera coordinates ``R (X - C)`` (x, y, z arrays), element by element (so a point's
-    result does not depend on which other points are projected with it)."""
+    """Camera coordinates ``R (X - C)`` (x, y, z arrays), element by element."""
     c = camera.centre
     R = camera.rotation
     d0, d1, d2 = xyz[:, 0] - c[0], xyz[:, 1] - c[1], xyz[:, 2] - c[2]
     return tuple(R[i, 0] * d0 + R[i, 1] * d1 + R[i, 2] * d2 for i in range(3))
+
+
+@njit(cache=True, error_model="numpy")
+def _project(xyz, rows, R, c, intr, distort, fold):
+    fx, fy, cx, cy, k1, k2 = intr[0], intr[1], intr[2], intr[3], intr[4], intr[5]
+    n = len(rows)
+    uv = np.empty((n, 2))
+    depth = np.empty(n)
+    for r in range(n):
+        i = rows[r]
+        d0, d1, d2 = xyz[i, 0] - c[0], xyz[i, 1] - c[1], xyz[i, 2] - c[2]
+        p0 = R[0, 0] * d0 + R[0, 1] * d1 + R[0, 2] * d2
+        p1 = R[1, 0] * d0 + R[1, 1] * d1 + R[1, 2] * d2
+        z = R[2, 0] * d0 + R[2, 1] * d1 + R[2, 2] * d2
+        depth[r] = z
+        x = p0 / z
+        y = p1 / z
+        behind = z <= 0
+        if distort:
+            r2 = x * x + y * y
+            f = 1.0 + k1 * r2 + k2 * r2 * r2
+            x, y = x * f, y * f
+            behind = behind or r2 > fold  # beyond the fold points map back into view
+        if behind:
+            uv[r, 0] = np.nan
+            uv[r, 1] = np.nan
+        else:
+            uv[r, 0] = fx * x + cx
+            uv[r, 1] = fy * y + cy
+    return uv, depth
 
 
 def _fold_r2(k1: float, k2: float) -> float | None:
@@ -238,6 +273,21 @@ class BlockGrid:
         return np.flatnonzero(mask[self.key])
 
 
+@njit(cache=True, error_model="numpy")
+def _zbuffer(uv, idx, d, cell, ncol):
+    """Cell of each point ``idx`` (row-major cells of ``cell`` px) and the nearest depth
+    per cell."""
+    key = np.empty(len(idx), np.int64)
+    for r in range(len(idx)):
+        i = idx[r]
+        key[r] = np.int64(uv[i, 1] // cell) * ncol + np.int64(uv[i, 0] // cell)
+    zmin = np.full(key.max() + 1, np.inf)
+    for r in range(len(idx)):
+        if d[r] < zmin[key[r]]:
+            zmin[key[r]] = d[r]
+    return key, zmin
+
+
 def visible_mask(
     camera: Camera,
     xyz: np.ndarray,
@@ -277,9 +327,7 @@ def visible_mask(
     px_spacing = camera.fx * spacing_m / np.median(d)
     cell = max(1.0, 2.0 * px_spacing)
     ncol = int(np.ceil(camera.width / cell))
-    key = (uv[idx, 1] // cell).astype(np.int64) * ncol + (uv[idx, 0] // cell).astype(np.int64)
-    zmin = np.full(int(key.max()) + 1, np.inf)
-    np.minimum.at(zmin, key, d)
+    key, zmin = _zbuffer(uv, idx, d, cell, ncol)
     tol = np.maximum(depth_tolerance_spacings * spacing_m, depth_tolerance_rel * d)
     vis[idx] = d <= zmin[key] + tol
     logger.debug(
