@@ -130,3 +130,24 @@ def test_shift_neighbourhoods_gives_edge_points_the_normal_of_their_own_face():
     assert sh.knn_idx is geo.knn_idx
     # n_shift 1: unchanged
     assert shift_neighbourhoods(xyz, geo, n_shift=1) is geo
+
+
+def test_voxel_downsample_hashed_equals_sorted_and_capped_working_set():
+    from jointmap.segment.normals import working_set
+
+    rng = np.random.default_rng(4)
+    xyz = rng.uniform(0.0, 3.0, (60_000, 3)) + np.array([5e5, 4e6, 200.0])
+    a = voxel_downsample(xyz, 0.2)
+    b = voxel_downsample(xyz, 0.2, hashed=True)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    # the cap: the loop enlarges the voxel by 1.05 sqrt(M / cap) until M <= cap, and the
+    # thinning of the unenlarged voxel is reported whether or not it was kept
+    ws = working_set(xyz, 0.05, voxel_spacings=1.0, max_points=5_000)
+    voxel, n0 = 0.05, len(voxel_downsample(xyz, 0.05)[0])
+    m = n0
+    while m > 5_000:
+        voxel *= 1.05 * np.sqrt(m / 5_000)
+        m = len(voxel_downsample(xyz, voxel)[0])
+    assert ws.voxel_m == voxel and len(ws.xyz) == m <= 5_000
+    assert ws.points_per_voxel == len(xyz) / n0
