@@ -1,11 +1,11 @@
-"""``jointmap.segment.keys``: hashing gives what ``np.unique`` gives."""
+"""``jointmap.arrays.unique_inverse_counts``: hashing gives what ``np.unique`` gives."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from jointmap.segment.keys import unique_inverse_counts
+from jointmap.arrays import unique_inverse_counts
 
 
 @pytest.mark.parametrize("n_keys", [1, 7, 5000])

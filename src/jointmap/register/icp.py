@@ -20,6 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from jointmap.arrays import unique_inverse_counts
 from jointmap.register.similarity import Similarity
 
 __all__ = [
@@ -59,8 +60,7 @@ class TargetSurface:
             q -= q.min(axis=0)
             dims = q.max(axis=0) + 1
             key = (q[:, 0] * dims[1] + q[:, 1]) * dims[2] + q[:, 2]
-            _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-            inv = inv.ravel()
+            _, inv, cnt = unique_inverse_counts(key)  # coarse voxels: hashing beats a sort
             sums = np.column_stack([np.bincount(inv, xyz[:, c], len(cnt)) for c in range(3)])
             xyz = sums / cnt[:, None]
         return cls(xyz, cKDTree(xyz), int(min(k, len(xyz))))

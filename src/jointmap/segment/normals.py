@@ -13,10 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from jointmap.arrays import sorted_unique
+from jointmap.arrays import sorted_unique, unique_inverse_counts
 from jointmap.params.orientation import orient_upward
 from jointmap.segment.groups import CellGrid
-from jointmap.segment.keys import unique_inverse_counts
 
 __all__ = [
     "LocalGeometry",
@@ -99,7 +98,7 @@ def voxel_downsample(
     voxel_m : float
         Voxel edge length, metres (> 0).
     hashed : bool
-        Group the voxel keys by hashing (:func:`jointmap.segment.keys.unique_inverse_counts`),
+        Group the voxel keys by hashing (:func:`jointmap.arrays.unique_inverse_counts`),
         faster where voxels hold many points; the same result as the sort.
 
     Returns
@@ -118,7 +117,7 @@ def voxel_downsample(
         return np.empty((0, 3)), np.empty(0, np.int64), np.empty(0, np.int64)
     key = _voxel_keys(xyz, voxel_m)
     # a sort, not a hash: at the unenlarged voxel most keys are distinct, where the
-    # sort is faster (spatially ordered input); see jointmap.segment.keys
+    # sort is faster (spatially ordered input); see jointmap.arrays.unique_inverse_counts
     if hashed:
         _, inverse, counts = unique_inverse_counts(key)
     else:

@@ -14,11 +14,11 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from jointmap.arrays import unique_inverse_counts
 from jointmap.params.orientation import orient_upward
 from jointmap.params.roughness import local_rms_m
 from jointmap.segment import groups
 from jointmap.segment.groups import group_cov
-from jointmap.segment.keys import unique_inverse_counts
 from jointmap.segment.normals import voxel_downsample
 
 __all__ = [
