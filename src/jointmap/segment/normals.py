@@ -116,8 +116,8 @@ def voxel_downsample(
     if len(xyz) == 0:
         return np.empty((0, 3)), np.empty(0, np.int64), np.empty(0, np.int64)
     key = _voxel_keys(xyz, voxel_m)
-    # a sort, not a hash: at the unenlarged voxel most keys are distinct, where the
-    # sort is faster (spatially ordered input); see jointmap.arrays.unique_inverse_counts
+    # at the unenlarged voxel most keys are distinct, where a sort is faster than a hash
+    # (spatially ordered input); see jointmap.arrays.unique_inverse_counts
     if hashed:
         _, inverse, counts = unique_inverse_counts(key)
     else:
@@ -167,7 +167,7 @@ def working_set(
     voxel = voxel_spacings * spacing_m
     per_voxel = 1.0
     for it in range(6):
-        if it == 0 and len(xyz) > max_points and it < 5:
+        if it == 0 and len(xyz) > max_points:
             # only the number of voxels matters where the cap will enlarge them
             n_vox = len(sorted_unique(_voxel_keys(_check_xyz(xyz), voxel)))
             per_voxel = len(xyz) / max(n_vox, 1)
