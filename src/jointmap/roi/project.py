@@ -290,7 +290,7 @@ def _zbuffer(uv, idx, d, cell, ncol):
 
 def visible_mask(
     camera: Camera,
-    xyz: np.ndarray,
+    xyz: np.ndarray | None,
     *,
     spacing_m: float,
     uv: np.ndarray | None = None,
@@ -299,6 +299,9 @@ def visible_mask(
     depth_tolerance_rel: float = 0.01,
 ) -> np.ndarray:
     """Points of the cloud seen by the camera (z-buffer on an adaptive pixel grid).
+
+    ``xyz`` is projected here unless its projection ``uv``, ``depth`` is given (then
+    ``xyz`` may be None, as :func:`project_rows` of a subset gives it).
 
     The image is divided into cells about twice the projected point spacing
     (``f * spacing / depth``, median over the points in view), so the splatted surface has
