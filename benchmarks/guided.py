@@ -43,7 +43,8 @@ of view (:func:`facets_in_view`, true cameras), the part of the slope guidance c
 Times: wall and process CPU seconds (all threads) per
 stage; the speed-up is unguided / guided segmentation CPU time (the paper's "segmentation +
 parameters"; the machine is shared, so CPU time is the steadier figure). ``--profile``
-adds the top functions of a cProfile of the guided and unguided segmentation runs.
+adds the top functions of a cProfile of the unguided and the labels-mode guided
+segmentation runs (``labels`` and ``labels_strict``).
 
 Usage::
 
@@ -438,7 +439,7 @@ def run_site(spec: str, a) -> tuple[list[dict], dict, list[str]]:
     model_det = None
     for mode in a.modes:
         row = {**base, "mode": MODE_NAMES[mode]}
-        prof = a.profile and mode in ("unguided", "labels")
+        prof = a.profile and mode in ("unguided", "labels", "labels_strict")
         if mode == "unguided":
             r = site.segment(profile=prof)
         elif mode == "truth3d":

@@ -209,6 +209,14 @@ def run_one(spec: dict) -> dict:
     tf = pd.read_parquet(site / "truth" / "facets.parquet")
     ts = pd.read_parquet(site / "truth" / "sets.parquet")
     m = evaluate_segmentation(truth_facet, pid, tf, res.planes, ts, res.sets)
+    if spec.get("equal_area_of"):
+        # the same physical facet size as at equal_area_of points: the 200-point floor
+        # scaled with the density (scaling rows)
+        mp = max(200, int(round(200 * len(xyz) / spec["equal_area_of"])))
+        me = evaluate_segmentation(truth_facet, pid, tf, res.planes, ts, res.sets, min_points=mp)
+        m["equal_area_min_points"] = mp
+        m["recall_equal_area"] = me["recall"]
+        m["precision_equal_area"] = me["precision"]
     mt = match_planes(truth_facet, pid)
     if len(mt.facet_id):
         a = tf.set_index("facet_id").loc[mt.facet_id]
@@ -722,22 +730,27 @@ def main(argv=None) -> int:
         sr = []
         for size in scaling:
             d = site_dir(scen[0], size, seeds[0])
-            m = run_sub({"site": str(d), "method": "jointmap", "seed": seeds[0], **ours})
+            spec = {"site": str(d), "method": "jointmap", "seed": seeds[0], **ours}
+            m = run_sub({**spec, "equal_area_of": a.n_points})
             sr.append((size, m))
         lines = [
             "| points | seg+param s | s per M points | peak RSS MB | recall | precision | IoU "
-            "| dip RMSE ° | spacing err. |"
+            "| dip RMSE ° | spacing err. | floor at the base size (points) | recall there "
+            "| precision there |"
         ]
-        lines.append("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+        lines.append("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
         for size, m in sr:
             if "error" in m:
-                lines.append(f"| {size:,} | failed | | | | | | | |")
+                lines.append(f"| {size:,} | failed | | | | | | | | | | |")
                 continue
             lines.append(
                 f"| {size:,} | {m['wall_s']:.1f} | {m['wall_s'] / size * 1e6:.1f} | "
                 f"{m['peak_rss_mb']:.0f} | {m['recall']:.3f} | {m['precision']:.3f} | "
                 f"{m['mean_iou']:.3f} | {m['dip_rmse_deg']:.2f} | "
-                f"{_f(m['spacing_rel_error'], '{:.1%}')} |"
+                f"{_f(m['spacing_rel_error'], '{:.1%}')} | "
+                f"{m.get('equal_area_min_points', '')} | "
+                f"{_f(m.get('recall_equal_area', np.nan))} | "
+                f"{_f(m.get('precision_equal_area', np.nan))} |"
             )
         md += [
             "## Scaling (ours)",
@@ -748,7 +761,10 @@ def main(argv=None) -> int:
             "facets (200 points cover ~0.9 m2 of face at 300 k, 0.08 m2 at 4 M, 0.03 m2 "
             "at 12.8 M); beyond "
             "`max_working_points` the working set, and so the smallest plane, stays at "
-            "about the working density of a 1-2 M-point cloud.",
+            "about the working density of a 1-2 M-point cloud. The last three columns "
+            f"score the facets and planes of the size 200 points cover at {a.n_points:,} "
+            "points (the floor scaled with the density), the facets the base-size rows "
+            "count.",
             "",
             *lines,
             "",
