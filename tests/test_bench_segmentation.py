@@ -56,6 +56,8 @@ def test_scaling_and_robustness_runs_carry_the_segment_override(tmp_path, monkey
     assert sorted(s.get("thin", 1.0) for s in specs) == [0.25, 0.5] + [1.0] * 6
     assert sum(s.get("quantize_mm", 0) == 10 for s in specs) == 1
     assert sum(s.get("misregister_mm", 0) == 10 for s in specs) == 1
+    # the scaling row is also scored at the base size's facet floor (1 000 points here)
+    assert [s.get("equal_area_of") for s in specs if "equal_area_of" in s] == [1000]
 
 
 def test_scanner_artefacts_hand_values():
