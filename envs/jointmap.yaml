@@ -18,6 +18,7 @@ dependencies:
       - pyarrow==26.0.1
       - laspy==2.7.0
       - lazrs==0.8.2
+      - pye57==0.4.19
       - open3d==0.20.0
       - kiss-icp==1.3.0
       - pycolmap==4.2.1

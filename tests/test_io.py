@@ -239,14 +239,77 @@ def test_pdal_translate_fixture(tmp_path):
     np.testing.assert_allclose(b.xyz, a.xyz, rtol=0, atol=1e-9)
 
 
-def test_e57_read_through_pdal(tmp_path):
-    drivers = subprocess.run(["pdal", "--drivers"], capture_output=True, text=True).stdout
-    if "writers.e57" not in drivers:
-        pytest.skip("this PDAL build has no E57 writer")
-    xyz, _ = _utm_cloud(100)
-    out = tmp_path / "c.e57"
-    pdal.Writer.e57(filename=str(out)).pipeline(_structured(xyz)).execute()
-    assert np.abs(read_cloud(out).xyz - xyz).max() <= 0.5e-3
+def _write_e57(path, scans):
+    """An E57 file of ``scans``: (raw fields dict, rotation quaternion wxyz, translation)."""
+    import pye57
+
+    e57 = pye57.E57(str(path), mode="w")
+    for data, rot, trans in scans:
+        e57.write_scan_raw(data, rotation=np.asarray(rot, float), translation=np.asarray(trans))
+    e57.close()
+    return path
+
+
+def test_e57_scans_with_poses_intensity_and_colour(tmp_path):
+    """Two stations: each scan's local points come back through its pose (hand-rotated
+    here: 90 deg about z maps (x, y, z) to (-y, x, z)), invalid points dropped, station
+    index as point_source_id, intensity and colour scaled to 16 bits."""
+    rng = np.random.default_rng(3)
+    a = rng.uniform(-5, 5, (300, 3))
+    b = rng.uniform(-5, 5, (200, 3))
+    t_a = np.array([500_000.0, 4_000_000.0, 250.0])
+    t_b = np.array([500_010.0, 4_000_005.0, 251.0])
+    half = np.sqrt(0.5)
+
+    def raw(q, intensity, invalid=None):
+        d = {
+            "cartesianX": q[:, 0].copy(),
+            "cartesianY": q[:, 1].copy(),
+            "cartesianZ": q[:, 2].copy(),
+            "intensity": intensity.astype(np.float32),
+            "colorRed": np.full(len(q), 255, np.uint8),
+            "colorGreen": np.zeros(len(q), np.uint8),
+            "colorBlue": np.full(len(q), 51, np.uint8),
+            "cartesianInvalidState": np.zeros(len(q), np.int8),
+        }
+        if invalid is not None:
+            d["cartesianInvalidState"][invalid] = 1
+        return d
+
+    inten_a = np.linspace(0.0, 1.0, len(a))
+    path = _write_e57(
+        tmp_path / "two.e57",
+        [
+            (raw(a, inten_a, invalid=[0, 1]), [1, 0, 0, 0], t_a),
+            (raw(b, np.linspace(0.0, 1.0, len(b))), [half, 0, 0, half], t_b),
+        ],
+    )
+    c = read_cloud(path)
+    want_b = np.column_stack([-b[:, 1], b[:, 0], b[:, 2]]) + t_b
+    assert c.n_points == 298 + 200
+    np.testing.assert_allclose(c.xyz[:298], a[2:] + t_a, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(c.xyz[298:], want_b, rtol=0, atol=1e-6)
+    assert c.dims["point_source_id"].tolist() == [0] * 298 + [1] * 200
+    assert c.dims["intensity"].dtype == np.uint16
+    assert c.dims["intensity"].max() == 65535 and c.dims["intensity"].min() == 0
+    assert set(c.dims["red"].tolist()) == {65535} and set(c.dims["blue"].tolist()) == {13107}
+    assert set(c.dims["green"].tolist()) == {0}
+    # and through the ingest stage: every point, its station, intensity and colour in the LAZ
+    from jointmap.ingest import ingest_cloud
+
+    ingest_cloud(path, tmp_path / "cloud.laz", tmp_path / "stats.parquet")
+    out = read_cloud(tmp_path / "cloud.laz")
+    np.testing.assert_allclose(out.xyz, c.xyz, rtol=0, atol=1e-4)
+    for name in ("point_source_id", "intensity", "red", "green", "blue"):
+        np.testing.assert_array_equal(out.dims[name], c.dims[name])
+
+
+def test_bad_e57_files_are_one_line(tmp_path):
+    fake = tmp_path / "fake.e57"
+    fake.write_bytes(b"ASTM-E57 but nothing else")
+    with pytest.raises(InputError) as e:
+        read_cloud(fake)
+    assert "not a readable E57 file" in _assert_one_line(e, fake)
 
 
 # ------------------------------------------------------------------------- bad input

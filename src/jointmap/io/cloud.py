@@ -3,8 +3,9 @@
 Frame: the cloud's projected CRS (e.g. UTM), x = East, y = North, z = Up, metres.
 Coordinates are float64 everywhere; they never pass through float32.
 
-LAS/LAZ are read and written with laspy (lazrs backend); every other format (E57, PLY, text,
-BPF, ...) is read through PDAL. Written LAS files use point format 6 (7 when colour is
+LAS/LAZ are read and written with laspy (lazrs backend), E57 with pye57
+(:mod:`jointmap.io.e57`: every scan with its pose); every other format (PLY, text, BPF, ...)
+is read through PDAL. Written LAS files use point format 6 (7 when colour is
 given), offsets = floor of the per-axis minimum and a 0.1 mm scale, so the stored coordinates
 are within ``scale_m / 2`` (0.05 mm) of the input even at UTM magnitudes (E 500 000,
 N 4 000 000 m).
@@ -240,7 +241,8 @@ def read_cloud(path: str | os.PathLike, *, threads: int | None = None) -> PointC
     ----------
     path : path-like
         ``.las``/``.laz`` (read with laspy, lazrs backend; recognised by the ``LASF``
-        signature) or any format PDAL infers from the name (``.e57``, ``.ply``, ``.bpf``...);
+        signature), ``.e57`` (pye57, every scan with its pose applied; ``point_source_id``
+        = the scan's index) or any format PDAL infers from the name (``.ply``, ``.bpf``...);
         text (``.txt``, ``.xyz``, ``.csv``, ``.pts``) goes to PDAL's ``readers.text``, with
         columns X, Y, Z, c3, ... where the file has no header line.
     threads : int, optional
@@ -275,6 +277,10 @@ def read_cloud(path: str | os.PathLike, *, threads: int | None = None) -> PointC
         cloud = _read_las(p, threads)
     elif p.suffix.lower() in LAS_SUFFIXES:
         raise InputError(f"{p}: not a LAS/LAZ file (no 'LASF' signature)")
+    elif p.suffix.lower() == ".e57" or magic == b"ASTM":
+        from jointmap.io.e57 import read_e57
+
+        cloud = read_e57(p)
     else:
         cloud = _read_pdal(p)
     logger.info("read %d points with %d dims from %s", cloud.n_points, len(cloud.dims), p)
