@@ -304,6 +304,23 @@ def test_e57_scans_with_poses_intensity_and_colour(tmp_path):
         np.testing.assert_array_equal(out.dims[name], c.dims[name])
 
 
+def test_ptx_scan_through_pdal(tmp_path):
+    """Leica PTX: the scan's 4 x 4 matrix (row-vector convention, translation in the last
+    row) maps each point; (0, 0, 0) marks a missing return and is dropped. Hand values:
+    x' = y + 500 000, y' = -x + 4 000 000, z' = z + 250."""
+    ptx = tmp_path / "scan.ptx"
+    ptx.write_text(
+        "2\n2\n10.0 20.0 30.0\n1 0 0\n0 1 0\n0 0 1\n"
+        "0 -1 0 0\n1 0 0 0\n0 0 1 0\n500000 4000000 250 1\n"
+        "1.0 2.0 3.0 0.5\n0 0 0 0.5\n4.0 5.0 6.0 0.25\n7.0 8.0 9.0 1.0\n"
+    )
+    c = read_cloud(ptx)
+    want = [[500002.0, 3999999.0, 253.0], [500005.0, 3999996.0, 256.0]]
+    want.append([500008.0, 3999993.0, 259.0])
+    np.testing.assert_allclose(c.xyz, want, rtol=0, atol=1e-6)
+    assert c.dims["intensity"][2] > c.dims["intensity"][0] > c.dims["intensity"][1]
+
+
 def test_bad_e57_files_are_one_line(tmp_path):
     fake = tmp_path / "fake.e57"
     fake.write_bytes(b"ASTM-E57 but nothing else")
