@@ -240,7 +240,9 @@ def test_pdal_translate_fixture(tmp_path):
 
 
 def _write_e57(path, scans):
-    """An E57 file of ``scans``: (raw fields dict, rotation quaternion wxyz, translation)."""
+    """An E57 file of ``scans``: (raw fields dict, rotation quaternion wxyz, translation).
+    pye57 writes coordinates as single-precision floats, so test scans keep their points
+    within a few metres of the pose origin (scanners write doubles or scaled integers)."""
     import pye57
 
     e57 = pye57.E57(str(path), mode="w")
