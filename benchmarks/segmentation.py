@@ -731,7 +731,8 @@ def main(argv=None) -> int:
         for size in scaling:
             d = site_dir(scen[0], size, seeds[0])
             spec = {"site": str(d), "method": "jointmap", "seed": seeds[0], **ours}
-            m = run_sub({**spec, "equal_area_of": a.n_points})
+            spec["equal_area_of"] = a.n_points  # also score the base size's facets
+            m = run_sub(spec)
             sr.append((size, m))
         lines = [
             "| points | seg+param s | s per M points | peak RSS MB | recall | precision | IoU "

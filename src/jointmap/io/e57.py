@@ -26,9 +26,10 @@ __all__ = ["read_e57"]
 logger = logging.getLogger(__name__)
 
 
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split()) or type(exc).__name__
-    return text if len(text) <= 300 else text[:297] + "..."
+def _u16(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """``values`` mapped from [lo, hi] to 0-65535 (clipped; NaN -> 0)."""
+    v = np.nan_to_num(np.asarray(values, np.float64), nan=lo)
+    return np.round(np.clip((v - lo) / (hi - lo), 0.0, 1.0) * 65535.0).astype(np.uint16)
 
 
 def _intensity_u16(values: np.ndarray, header) -> np.ndarray:
@@ -44,8 +45,7 @@ def _intensity_u16(values: np.ndarray, header) -> np.ndarray:
         lo, hi = (float(fin.min()), float(fin.max())) if len(fin) else (0.0, 1.0)
     if hi <= lo:
         return np.zeros(len(v), np.uint16)
-    s = np.clip((np.nan_to_num(v, nan=lo) - lo) / (hi - lo), 0.0, 1.0)
-    return np.round(s * 65535.0).astype(np.uint16)
+    return _u16(v, lo, hi)
 
 
 def _colour_u16(values: np.ndarray, header) -> np.ndarray:
@@ -55,9 +55,7 @@ def _colour_u16(values: np.ndarray, header) -> np.ndarray:
         hi = float(header.node["colorLimits"]["colorRedMaximum"].value())
     except Exception:  # noqa: BLE001 - optional
         pass
-    hi = hi if np.isfinite(hi) and hi > 0 else 255.0
-    v = np.clip(np.asarray(values, np.float64) / hi, 0.0, 1.0)
-    return np.round(v * 65535.0).astype(np.uint16)
+    return _u16(values, 0.0, hi if np.isfinite(hi) and hi > 0 else 255.0)
 
 
 def _crs_wkt(e57) -> str | None:
@@ -86,7 +84,7 @@ def read_e57(path: str | Path):
         One line naming the file: not an E57 file or corrupt, no scans, no points, a scan
         without coordinates, or non-finite coordinates.
     """
-    from jointmap.io.cloud import PointCloud, _check_finite
+    from jointmap.io.cloud import PointCloud, _check_finite, _one_line
 
     p = Path(path)
     try:
@@ -106,8 +104,6 @@ def read_e57(path: str | Path):
         for i in range(n_scans):
             try:
                 d = e57.read_scan(i, intensity=True, colors=True, ignore_missing_fields=True)
-            except InputError:
-                raise
             except Exception as exc:  # noqa: BLE001
                 raise InputError(f"{p}: scan {i} cannot be read ({_one_line(exc)})") from None
             if "cartesianX" not in d:
